@@ -262,7 +262,11 @@ def test_presets_describe_the_papers_cameras():
         assert len(preset.description) > 80
 
 
-depth_values = st.one_of(st.just(0.0), st.floats(0.0, 20.0), st.just(np.nan), st.just(np.inf), st.just(1e-30))
+# Every value is exactly representable in float32: hypothesis refuses elements that would be rounded.
+TINY_DEPTH_M = float(np.float32(1e-30))
+depth_values = st.one_of(
+    st.just(0.0), st.floats(0.0, 20.0, width=32), st.just(np.nan), st.just(np.inf), st.just(TINY_DEPTH_M)
+)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
