@@ -820,10 +820,11 @@ def read_results_csv(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
 
     Returns:
         dicts with scene_id, im_id, obj_id, score, cam_from_obj ((4, 4) metres, the rotation as
-        written — not re-orthonormalised) and time (seconds).
+        written — not re-orthonormalised) and time (seconds, as written: BOP's -1 means unknown,
+        and a nan or inf is kept, so callers treat a negative or non-finite time as unknown).
 
     Raises:
-        DatasetError: missing file, or a malformed line (its number named).
+        DatasetError: missing file, a malformed line or a non-finite score (the line named).
     """
     path = Path(path)
     if not path.is_file():
@@ -845,6 +846,10 @@ def read_results_csv(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
                 trans = [float(v) for v in fields[5].split()]
             except ValueError as err:
                 raise DatasetError(f"bad number: {err}", path=str(path), field=where) from err
+            if not math.isfinite(score):
+                raise DatasetError(
+                    f"expected a finite score, got {fields[3]!r}", path=str(path), field=f"{where}.score"
+                )
             mat = np.eye(4)
             mat[:3, :3] = _numbers(rot, 9, path=path, field=f"{where}.R").reshape(3, 3)
             mat[:3, 3] = _numbers(trans, 3, path=path, field=f"{where}.t") / _MM

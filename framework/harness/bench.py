@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from posekit.errors import ConfigError
-from posekit.harness.evaluate import evaluate_pipeline, load_eval_images
+from posekit.harness.evaluate import evaluate_pipeline, load_eval_images, write_metrics_json
 from posekit.harness.executors import make_executor
 from posekit.harness.observers import ProgressObserver
 from posekit.harness.run import bop_dataset_name, bop_method_name, write_jsonl_record
@@ -184,20 +184,11 @@ def run_bench(
         )
         metrics["pipelines"][pipe.name] = entry
         evaluations[pipe.name] = result
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_json_default) + "\n")
+    metrics = write_metrics_json(out / "metrics.json", metrics)
     bench = BenchResult(metrics=metrics, out_dir=out)
     if reports:
         bench.reports = _write_reports(out, metrics, evaluations, all_records, dataset, models)
     return bench
-
-
-def _json_default(value: Any) -> Any:
-
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"not JSON-serialisable: {type(value).__name__}")
 
 
 def _write_reports(

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-from posekit.harness.evaluate import evaluate_pipeline, load_eval_images
+from posekit.harness.evaluate import evaluate_pipeline, known_seconds, load_eval_images, write_metrics_json
 from posekit.harness.run import bop_dataset_name
 
-__all__ = ["evaluate_csv"]
+__all__ = ["csv_warnings", "evaluate_csv"]
+
+#: How many of the frames without results metrics.json lists by key.
+_FIRST_MISSING = 20
 
 
 def evaluate_csv(
@@ -21,20 +23,39 @@ def evaluate_csv(
     split: str = "test",
     split_type: str | None = None,
 ) -> dict[str, Any]:
-    """Evaluate every image of the dataset split that the targets (or the GT) name."""
+    """Evaluate every image of the dataset split that the targets (or, without targets, the GT) name.
+
+    A frame with no row in the CSV (not run, or no estimate) counts as a miss for AR and the
+    recalls, as in BOP, and is left out of the times; so is the time of an image whose rows give
+    time -1 (unknown) or a non-finite time. The pipeline entry records them: ``frames_without_results``
+    (count), ``frames_without_results_first`` (the first few as {scene_id, im_id}) and
+    ``frames_timed`` (frames the times cover). :func:`csv_warnings` words them for the CLI.
+    """
     from posekit.datasets.bop import BopDataset, read_results_csv
 
     path = Path(results_csv)
     rows = read_results_csv(path)
     method = path.stem.split("_")[0]
     dataset = BopDataset(dataset_root, split=split, split_type=split_type)
+    targets = dataset.targets()
     keys = dataset.keys()
+    if targets is not None:
+        # BOP19 scores only the target images; the other test images need no results.
+        targeted = {(t["scene_id"], t["im_id"]) for t in targets}
+        keys = [k for k in keys if (k.scene_id, k.im_id) in targeted]
     by_image: dict[tuple[int, int], list[dict[str, Any]]] = defaultdict(list)
     for row in rows:
         by_image[(row["scene_id"], row["im_id"])].append(row)
     records = []
+    missing: list[dict[str, int]] = []
+    n_timed = 0
     for key in keys:
         rows_k = by_image.get((key.scene_id, key.im_id), [])
+        seconds = rows_k[0]["time"] if rows_k else None
+        if not rows_k:
+            missing.append({"scene_id": key.scene_id, "im_id": key.im_id})
+        elif known_seconds(seconds):
+            n_timed += 1
         records.append(
             {
                 "scene_id": key.scene_id,
@@ -43,15 +64,27 @@ def evaluate_csv(
                     {"obj_id": r["obj_id"], "score": r["score"], "cam_from_obj": r["cam_from_obj"].tolist()}
                     for r in rows_k
                 ],
-                "seconds": rows_k[0]["time"] if rows_k else 0.0,
+                "seconds": seconds if known_seconds(seconds) else None,
                 "node_seconds": {},
                 "errors": {},
             }
         )
     images = load_eval_images(dataset, keys)
-    entry, _ = evaluate_pipeline(records, images, dataset.models(), targets=dataset.targets(), with_detections=False)
+    entry, _ = evaluate_pipeline(records, images, dataset.models(), targets=targets, with_detections=False)
     entry["time_ms"]["stages"] = {}
     entry["reasons"]["time_ms.stages"] = "a results CSV has only whole-image times"
+    n_with_rows = len(keys) - len(missing)
+    if n_timed == 0:
+        why = (
+            "the results CSV has no row for any evaluated frame"
+            if n_with_rows == 0
+            else f"none of the {n_with_rows} images in the results CSV has a known time "
+            "(the CSV gives time -1, unknown in BOP, or a non-finite time)"
+        )
+        entry["reasons"]["time_ms.frame_median"] = entry["reasons"]["time_ms.object_median"] = why
+    entry["frames_without_results"] = len(missing)
+    entry["frames_without_results_first"] = missing[:_FIRST_MISSING]
+    entry["frames_timed"] = n_timed
     metrics = {
         "dataset": bop_dataset_name(Path(dataset_root)),
         "split": split if split_type is None else f"{split}_{split_type}",
@@ -60,5 +93,29 @@ def evaluate_csv(
     }
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    return metrics
+    return write_metrics_json(out / "metrics.json", metrics)
+
+
+def csv_warnings(metrics: dict[str, Any]) -> list[str]:
+    """One line per caveat of an :func:`evaluate_csv` result: frames without rows, images without a time."""
+    lines = []
+    for entry in metrics.get("pipelines", {}).values():
+        frames = entry.get("frames", 0)
+        missing = entry.get("frames_without_results", 0)
+        if missing:
+            first = ", ".join(
+                f"scene {k['scene_id']} image {k['im_id']}" for k in entry["frames_without_results_first"][:3]
+            )
+            more = ", ..." if missing > 3 else ""
+            lines.append(
+                f"{missing} of {frames} frames have no results in the CSV ({first}{more}); "
+                "they count as misses for AR, as in BOP, and are left out of the times"
+            )
+        with_rows = frames - missing
+        untimed = with_rows - entry.get("frames_timed", with_rows)
+        if untimed and with_rows:
+            lines.append(
+                f"{untimed} of the {with_rows} frames with results have no known time (-1 or not finite); "
+                f"the times cover the other {with_rows - untimed}"
+            )
+    return lines

@@ -8,11 +8,17 @@ One pipeline's entry has the schema the checks read::
 
 plus ``reasons`` (metric -> why it is null), ``det_iou`` (TP/FP/FN/AP at IoU 0.5 and 0.9),
 ``per_object`` and counts. A value that cannot be computed is ``null`` with a reason, never 0.
+The times cover only the frames that ran with a known time. ``metrics.json`` is strict JSON
+(:func:`write_metrics_json`): never NaN or Infinity.
 """
 
 from __future__ import annotations
 
+import json
+import math
+import os
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,7 +29,15 @@ from posekit.metrics.grasp import ParallelGripper, check_grasp, check_placement
 from posekit.metrics.recall import EvalEstimate, EvalImage, EvalResult, evaluate_bop19
 from posekit.types import FrameId, ObjectModel
 
-__all__ = ["evaluate_pipeline", "grasp_outcomes", "load_eval_images", "timing_ms"]
+__all__ = [
+    "evaluate_pipeline",
+    "grasp_outcomes",
+    "known_seconds",
+    "load_eval_images",
+    "strict_metrics",
+    "timing_ms",
+    "write_metrics_json",
+]
 
 #: EvalResult attribute -> metrics.json key.
 _ENTRY_KEYS = {
@@ -59,19 +73,67 @@ def _median_ms(values: list[float]) -> float | None:
     return float(np.median(values)) * 1e3 if values else None
 
 
+def known_seconds(value: Any) -> bool:
+    """Whether a frame time was measured: None, a negative time (BOP's -1) or nan/inf is unknown."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value >= 0
+
+
 def timing_ms(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """Median frame, per-object and per-node times (ms) of the records that ran."""
+    """Median frame, per-object and per-node times (ms) of the records that ran.
+
+    A record whose ``seconds`` is unknown (see :func:`known_seconds`) is left out of the frame and
+    per-object medians rather than counted as 0 ms.
+    """
     ran = [r for r in records if "dataset" not in r.get("errors", {})]
-    per_object = [r["seconds"] / len(r["poses"]) for r in ran if r.get("poses")]
+    timed = [r for r in ran if known_seconds(r.get("seconds"))]
+    per_object = [r["seconds"] / len(r["poses"]) for r in timed if r.get("poses")]
     nodes: dict[str, list[float]] = {}
     for r in ran:
         for node, sec in r.get("node_seconds", {}).items():
             nodes.setdefault(node, []).append(sec)
     return {
-        "frame_median": _median_ms([r["seconds"] for r in ran]),
+        "frame_median": _median_ms([r["seconds"] for r in timed]),
         "object_median": _median_ms(per_object),
         "stages": {node: _median_ms(v) for node, v in nodes.items()},
     }
+
+
+def strict_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of ``metrics`` that is strict JSON: numpy values as Python ones, non-finite floats as null.
+
+    Each value nulled inside a pipeline entry gets a reason in that entry's ``reasons`` (dotted
+    key, e.g. ``time_ms.frame_median``) unless one is there already.
+    """
+    nulled: list[tuple[tuple[str, ...], float]] = []
+
+    def clean(value: Any, where: tuple[str, ...]) -> Any:
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        elif isinstance(value, np.generic):
+            value = value.item()
+        if isinstance(value, float) and not math.isfinite(value):
+            nulled.append((where, value))
+            return None
+        if isinstance(value, Mapping):
+            return {k: clean(v, (*where, str(k))) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [clean(v, (*where, str(i))) for i, v in enumerate(value)]
+        return value
+
+    out = clean(metrics, ())
+    for where, value in nulled:
+        entry = out.get("pipelines", {}).get(where[1]) if len(where) > 2 and where[0] == "pipelines" else None
+        if isinstance(entry, dict) and where[2] != "reasons":
+            reasons = entry.setdefault("reasons", {})
+            reasons.setdefault(".".join(where[2:]), f"the value was not a finite number ({value})")
+    return out
+
+
+def write_metrics_json(path: str | os.PathLike[str], metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """Write ``metrics`` as strict JSON (no NaN or Infinity, see :func:`strict_metrics`); returns what was written."""
+    clean = strict_metrics(metrics)
+    Path(path).write_text(json.dumps(clean, indent=2, allow_nan=False) + "\n")
+    return clean
 
 
 def _detection_scores(

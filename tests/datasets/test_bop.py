@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import cv2
 import numpy as np
@@ -491,6 +492,20 @@ def test_results_csv_errors(tmp_path):
         read_results_csv(bad)
     with pytest.raises(DatasetError, match="not found"):
         read_results_csv(tmp_path / "nothere.csv")
+
+
+def test_results_csv_unknown_times_and_bad_scores(tmp_path):
+    # BOP's time -1 (unknown) and a nan or inf time are read as written; callers treat them as unknown
+    path = tmp_path / "t.csv"
+    eye = "1 0 0 0 1 0 0 0 1,0 0 500"
+    path.write_text(f"1,0,3,0.5,{eye},-1\n1,1,3,0.5,{eye},nan\n1,2,3,0.5,{eye},inf\n")
+    times = [r["time"] for r in read_results_csv(path)]
+    assert times[0] == -1.0 and math.isnan(times[1]) and times[2] == math.inf
+    for score in ("nan", "inf"):
+        path.write_text(f"1,0,3,0.5,{eye},0.1\n1,0,4,{score},{eye},0.1\n")
+        with pytest.raises(DatasetError, match="finite score") as err:
+            read_results_csv(path)
+        assert err.value.field == "line 2.score" and err.value.path == str(path)
 
 
 def test_results_csv_name():
