@@ -59,7 +59,31 @@ __all__ = [
     "hookimpl",
     "load_models",
     "load_pipeline",
+    "read_frame",
 ]
+
+
+def read_frame(
+    dataset: str | Path, scene_id: int, im_id: int, *, split: str = "test", split_type: str | None = None
+) -> Frame:
+    """One frame of a BOP dataset, as pipelines take it: RGB order, depth in metres, K from ``scene_camera.json``.
+
+    Depth is the 16-bit PNG times ``depth_scale`` (mm per unit) / 1000; the ground truth, when the split has
+    it, is attached (``frame.without_gt()`` drops it).
+
+    Raises:
+        DatasetError: no such split, scene or image, or a malformed file (named in the message).
+    """
+    from posekit.datasets.bop import BopDataset
+
+    data = BopDataset(dataset, split=split, split_type=split_type, scene_ids=[int(scene_id)])
+    key = FrameId(int(scene_id), int(im_id))
+    if key not in data:
+        ims = [k.im_id for k in data.keys()]
+        raise DatasetError(
+            f"no im_id {im_id} in scene {scene_id} (im_ids {ims[0]}..{ims[-1]})", path=str(data.split_dir)
+        )
+    return data.frame(key)
 
 
 def load_models(path: str | Path, **kwargs: Any) -> dict[int, ObjectModel]:

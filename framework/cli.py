@@ -22,6 +22,7 @@ app = typer.Typer(
     help="6-DoF pose estimation and grasping pipelines for robot pick-and-place.",
     no_args_is_help=True,
     add_completion=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
     pretty_exceptions_enable=False,
 )
 # Piped output gets a wide console so that tables keep every column (a terminal uses its own width).
@@ -29,6 +30,23 @@ err_console = Console(stderr=True, width=None if sys.stderr.isatty() else 200)
 out_console = Console(width=None if sys.stdout.isatty() else 200)
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        out_console.print(f"posekit {version('posekit')}", highlight=False)
+        raise typer.Exit(EXIT_OK)
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_print_version, is_eager=True, help="print the version and exit")
+    ] = False,
+) -> None:
+    """6-DoF pose estimation and grasping pipelines for robot pick-and-place."""
 
 
 def _registry() -> Any:
@@ -87,7 +105,7 @@ def plugins_cmd(
 
 @app.command("validate")
 def validate_cmd(
-    pipelines: Annotated[list[Path], typer.Argument(help="pipeline YAML files")],
+    pipelines: Annotated[list[Path], typer.Argument(metavar="PIPELINE.yaml", help="pipeline YAML files")],
 ) -> None:
     """Check pipeline files: YAML, methods, params, keys, cycles, edge types, and that every node builds."""
     from posekit.config import check_pipeline, read_yaml
@@ -136,7 +154,7 @@ def _extrinsics(path: Path | None) -> Any:
 
 @app.command("run")
 def run_cmd(
-    pipeline: Annotated[Path, typer.Argument(help="pipeline YAML")],
+    pipeline: Annotated[Path, typer.Argument(metavar="PIPELINE.yaml", help="pipeline YAML")],
     dataset: Annotated[Path, typer.Option(help="BOP dataset root (scenewise layout)")],
     out: Annotated[Path, typer.Option(help="output folder")],
     split: Annotated[str, typer.Option(help="split: test, val, train_pbr")] = "test",
@@ -187,7 +205,9 @@ def run_cmd(
 
 @app.command("synth")
 def synth_cmd(
-    scenario: Annotated[str, typer.Argument(help="retail-fallen, tools-table, brake-plates, tableware, ...")],
+    scenario: Annotated[
+        str, typer.Argument(metavar="SCENARIO", help="retail-fallen, tools-table, brake-plates, tableware, ...")
+    ],
     out: Annotated[Path, typer.Option(help="output dataset root (BOP layout)")],
     scenes: Annotated[int, typer.Option(min=1, help="number of scenes")] = 1,
     frames: Annotated[int, typer.Option(min=1, help="frames per scene")] = 5,
@@ -263,7 +283,9 @@ def demo_cmd(
 
 @app.command("models-info")
 def models_info_cmd(
-    models: Annotated[Path, typer.Argument(help="a BOP models/ folder, a folder of meshes or one mesh file")],
+    models: Annotated[
+        Path, typer.Argument(metavar="MODELS", help="a BOP models/ folder, a folder of meshes or one mesh file")
+    ],
     out: Annotated[Path | None, typer.Option(help="where to write models_info.json (default: stdout)")] = None,
     units: Annotated[str, typer.Option(help="mesh units: auto, m, mm or cm")] = "auto",
     detect_symmetries: Annotated[
@@ -332,7 +354,9 @@ ROBOT_POSES_HELP = (  # the format read by posekit.geometry.calibration.read_rob
 
 @app.command("calibrate", help=CALIBRATE_HELP + ROBOT_POSES_HELP)
 def calibrate_cmd(
-    images_dir: Annotated[Path, typer.Argument(help="folder of board images (.png, .jpg, ...), one per robot pose")],
+    images_dir: Annotated[
+        Path, typer.Argument(metavar="IMAGES_DIR", help="folder of board images (.png, .jpg, ...), one per robot pose")
+    ],
     robot_poses: Annotated[Path, typer.Option(help="robot poses per image: .json, .yaml or .csv (format below)")],
     intrinsics: Annotated[
         Path, typer.Option(help="camera intrinsics JSON (BOP camera.json: fx, fy, cx, cy, width, height)")
@@ -427,28 +451,143 @@ def calibrate_cmd(
 # ---------------------------------------------------------------------------------------------
 
 
-def _print_metrics(metrics: dict[str, Any]) -> None:
-    table = Table(title=f"{metrics['dataset']} ({metrics['frames']} frames)")
-    cols = ("pipeline", "AR", "AR_VSD", "AR_MSSD", "AR_MSPD", "ADD-S", "te mm", "re °", "ms/frame", "ms/obj", "errors")
-    for col in cols:
-        table.add_column(col, justify="left" if col == "pipeline" else "right")
+#: Rows of the results table: (label, short column header, how to read the value).
+_METRIC_ROWS: tuple[tuple[str, str, str], ...] = (
+    ("AR", "AR", "AR"),
+    ("AR_VSD", "VSD", "AR_VSD"),
+    ("AR_MSSD", "MSSD", "AR_MSSD"),
+    ("AR_MSPD", "MSPD", "AR_MSPD"),
+    ("ADD-S", "ADD-S", "add_s_recall"),
+    ("te median (mm)", "te mm", "te_mm_median"),
+    ("re median (°)", "re °", "re_deg_median"),
+    ("grasp success", "grasp", "grasp_success_rate"),
+    ("placement success", "place", "placement_success_rate"),
+    ("ms / frame", "ms/frame", "time_ms.frame_median"),
+    ("ms / object", "ms/obj", "time_ms.object_median"),
+    ("frames with errors", "errors", "errors"),
+    ("frames w/o results", "no result", "frames_without_results"),
+)
 
-    def fmt(value: Any, digits: int = 3) -> str:
-        return "–" if value is None else f"{value:.{digits}f}"
 
-    for name, m in metrics["pipelines"].items():
-        t = m.get("time_ms") or {}
-        table.add_row(
-            name, fmt(m["AR"]), fmt(m["AR_VSD"]), fmt(m["AR_MSSD"]), fmt(m["AR_MSPD"]), fmt(m["add_s_recall"]),
-            fmt(m["te_mm_median"], 1), fmt(m["re_deg_median"], 1), fmt(t.get("frame_median"), 1),
-            fmt(t.get("object_median"), 1), str(m["errors"]),
-        )  # fmt: skip
-    out_console.print(table)
+def _metric_text(entry: dict[str, Any], key: str) -> str | None:
+    """One metric of a pipeline's metrics.json entry as table text; None when it is null."""
+    import math
+
+    if key.startswith("time_ms."):
+        value = (entry.get("time_ms") or {}).get(key.split(".", 1)[1])
+    else:
+        value = entry.get(key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        return None
+    if key in ("errors", "frames_without_results"):
+        frames = entry.get("frames")
+        return f"{int(value)} of {int(frames)}" if isinstance(frames, int) else str(int(value))
+    if key.startswith("time_ms."):
+        return f"{value:.0f}" if value >= 100 else f"{value:.1f}" if value >= 1 else f"{value:.2f}"
+    if key in ("te_mm_median", "re_deg_median"):
+        return f"{value:.2f}" if value < 10 else f"{value:.1f}"
+    return f"{value:.3f}"
+
+
+def _wrap_name(name: str, width: int) -> str:
+    """``name`` on lines of at most ``width`` cells, broken after ``_``, ``-``, ``.`` or a space."""
+    import re
+
+    lines: list[str] = []
+    for token in re.findall(r"[^_\-. ]*[_\-. ]+|[^_\-. ]+$", name) or [name]:
+        while len(token) > width:  # a token longer than the column: fold it
+            if lines and len(lines[-1]) < width:
+                room = width - len(lines[-1])
+                lines[-1] += token[:room]
+                token = token[room:]
+            else:
+                lines.append(token[:width])
+                token = token[width:]
+        if lines and len(lines[-1]) + len(token.rstrip()) <= width:
+            lines[-1] += token
+        elif token:
+            lines.append(token)
+    return "\n".join(line.rstrip() for line in lines)
+
+
+def _longest_part(name: str) -> int:
+    """Width of the longest piece :func:`_wrap_name` keeps on one line (a word and its separator)."""
+    return max(len(line) for line in _wrap_name(name, 1 << 16).replace("_", "_\n").split("\n"))
+
+
+def _print_metrics(metrics: dict[str, Any], console: Console | None = None) -> None:
+    """The results table, readable at any terminal width (80 columns included).
+
+    One row per pipeline when that fits the console; otherwise the metrics run down the side and
+    each pipeline is a column headed by its full name (wrapped at ``_``), in as many tables as
+    needed. A null value shows "–" with a numbered note giving the reason from metrics.json.
+    """
+    from rich import box
+    from rich.text import Text
+
+    from posekit.harness.report import null_reason
+
+    console = console or out_console
+    pipelines: dict[str, dict[str, Any]] = dict(metrics.get("pipelines") or {})
+    rows = [r for r in _METRIC_ROWS if r[2] != "frames_without_results"]
+    if any("frames_without_results" in e for e in pipelines.values()):
+        rows.append(_METRIC_ROWS[-1])
+    notes: list[str] = []
+
+    def cell(entry: dict[str, Any], key: str) -> str:
+        text = _metric_text(entry, key)
+        if text is not None:
+            return text
+        why = null_reason(entry, key.split(".")[-1] if key.startswith("time_ms.") else key, "not computed")
+        if why not in notes:
+            notes.append(why)
+        return f"–[{notes.index(why) + 1}]"
+
+    values = {name: [cell(e, key) for _, _, key in rows] for name, e in pipelines.items()}
+    title = f"{metrics.get('dataset', '?')} ({metrics.get('frames', '?')} frames)"
+    width = console.width
+    # one row per pipeline: name + every column, with rich's padding (2) and borders (1 each)
+    heads = [h for _, h, _ in rows]
+    col_w = [max([len(h)] + [len(v[j]) for v in values.values()]) for j, h in enumerate(heads)]
+    name_w = max([len("pipeline")] + [len(n) for n in pipelines])
+    if name_w + sum(col_w) + 3 * (len(col_w) + 1) + 1 <= width:
+        table = Table(title=title, box=box.HEAVY_HEAD)
+        table.add_column("pipeline", no_wrap=True)
+        for h in heads:
+            table.add_column(h, justify="right", no_wrap=True)
+        for name, vals in values.items():
+            table.add_row(Text(name), *vals)
+        console.print(table)
+    else:
+        label_w = max(len(label) for label, _, _ in rows)
+        names = list(pipelines)
+        while names:
+            # as many pipelines per table as fit, each column wide enough for its values
+            for k in range(len(names), 0, -1):
+                cw = (width - (label_w + 3) - 1) // k - 3
+                need = [max([len(v) for v in values[n]] + [_longest_part(n)]) for n in names[:k]]
+                if k == 1 or cw >= max(need):
+                    break
+            chunk, names = names[:k], names[k:]
+            table = Table(title=title, box=box.HEAVY_HEAD)
+            table.add_column("", no_wrap=True)
+            for n in chunk:
+                # the narrowest wrap with as few lines as the column allows: balanced lines
+                n_lines = _wrap_name(n, max(cw, 1)).count("\n")
+                w = next(w for w in range(1, max(cw, 1) + 1) if _wrap_name(n, w).count("\n") <= n_lines)
+                header = Text(_wrap_name(n, w), justify="center")
+                table.add_column(header, justify="right", overflow="fold")
+            for j, (label, _, _) in enumerate(rows):
+                table.add_row(label, *(values[n][j] for n in chunk))
+            console.print(table)
+            title = f"{title.split(' (cont')[0]} (continued)"
+    for i, why in enumerate(notes, 1):
+        console.print(f"[{i}] {why}", highlight=False, markup=False, soft_wrap=False)
 
 
 @app.command("bench")
 def bench_cmd(
-    pipelines: Annotated[list[Path], typer.Argument(help="pipeline YAML files")],
+    pipelines: Annotated[list[Path], typer.Argument(metavar="PIPELINE.yaml", help="pipeline YAML files")],
     dataset: Annotated[Path, typer.Option(help="BOP dataset root")],
     out: Annotated[Path, typer.Option(help="output folder")],
     workers: Annotated[int, typer.Option(min=1, help="parallel worker processes (or Ray actors)")] = 1,
@@ -478,17 +617,19 @@ def bench_cmd(
 
 @app.command("eval")
 def eval_cmd(
-    results: Annotated[Path, typer.Argument(help="BOP results CSV (METHOD_DATASET-SPLIT.csv)")],
+    results: Annotated[Path, typer.Argument(metavar="RESULTS.csv", help="BOP results CSV (METHOD_DATASET-SPLIT.csv)")],
     dataset: Annotated[Path, typer.Option(help="BOP dataset root")],
     out: Annotated[Path, typer.Option(help="output folder for metrics.json")],
     split: Annotated[str, typer.Option(help="split: test, val, train_pbr")] = "test",
     split_type: Annotated[str | None, typer.Option(help="split type, e.g. primesense")] = None,
 ) -> None:
     """Evaluate a BOP results CSV against a dataset's ground truth: writes metrics.json."""
-    from posekit.harness.eval_csv import evaluate_csv
+    from posekit.harness.eval_csv import csv_warnings, evaluate_csv
 
     metrics = evaluate_csv(results, dataset_root=dataset, out_dir=out, split=split, split_type=split_type)
     _print_metrics(metrics)
+    for line in csv_warnings(metrics):
+        err_console.print(f"warning: {line}", highlight=False, markup=False, soft_wrap=True)
     out_console.print(f"wrote {out / 'metrics.json'}", highlight=False)
 
 
@@ -497,10 +638,34 @@ def eval_cmd(
 # ---------------------------------------------------------------------------------------------
 
 
+def _click_exception_types() -> tuple[tuple[type, ...], tuple[type, ...]]:
+    """(UsageError, ClickException) classes of every click in use: typer >= 0.29 carries its own copy."""
+    import importlib
+
+    usage: list[type] = []
+    click_base: list[type] = []
+    for name in ("typer._click.exceptions", "click.exceptions"):
+        try:
+            module = importlib.import_module(name)
+        except ImportError:
+            continue
+        usage.append(module.UsageError)
+        click_base.append(module.ClickException)
+    return tuple(usage), tuple(click_base)
+
+
+def _is_usage_error(err: BaseException, usage_types: tuple[type, ...]) -> bool:
+    """A click-style usage error, also from a click copy this module does not know (duck-typed)."""
+    if isinstance(err, usage_types):
+        return True
+    names = {cls.__name__ for cls in type(err).__mro__}
+    return "UsageError" in names and callable(getattr(err, "show", None))
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Console entry point mapping errors to exit codes (2: bad input/config, 1: internal)."""
+    """Console entry point mapping errors to exit codes (2: bad input/config or usage, 1: internal)."""
     try:
-        rc = app(args=argv, standalone_mode=False)
+        rc = app(args=argv, prog_name="posekit", standalone_mode=False)
     except PosekitError as err:
         for line in str(err).splitlines() or [type(err).__name__]:
             err_console.print(f"error: {line}" if line == str(err).splitlines()[0] else line,
@@ -512,14 +677,13 @@ def main(argv: list[str] | None = None) -> int:
         err_console.print("aborted")
         return 130
     except Exception as err:
-        import click
-
-        if isinstance(err, click.exceptions.UsageError):
-            err.show()
+        usage_types, click_types = _click_exception_types()
+        if _is_usage_error(err, usage_types):
+            err.show()  # type: ignore[attr-defined]
             return EXIT_INPUT
-        if isinstance(err, click.exceptions.ClickException):
-            err.show()
-            return err.exit_code
+        if isinstance(err, click_types):
+            err.show()  # type: ignore[attr-defined]
+            return int(getattr(err, "exit_code", EXIT_INTERNAL))
         err_console.print_exception(show_locals=False)
         err_console.print(f"internal error: {type(err).__name__}: {err}", highlight=False, markup=False)
         return EXIT_INTERNAL
