@@ -1,11 +1,12 @@
 """Stage base classes: Detector, Estimator, Refiner, Grasper (and Selector for fan-in).
 
 A method subclasses one of them, declares a pydantic ``Params`` (extra="forbid", defaults from
-its paper) and ``requires``, and implements one keyword-argument method::
+its paper, a description on every field) and ``requires`` (every input it reads), and
+implements one keyword-argument method::
 
     class MyRefiner(Refiner):
         class Params(StageParams):
-            iterations: int = 20
+            iterations: int = Field(20, ge=1, description="Gauss-Newton iterations per call")
         requires = frozenset({"depth", "mesh"})
 
         def refine(self, *, frame, hypotheses, models):
@@ -90,7 +91,8 @@ class Stage:
     consumes: ClassVar[str | None] = None
     #: The method's own parameters.
     Params: ClassVar[type[StageParams]] = NoParams
-    #: What the method needs, from :data:`KNOWN_REQUIREMENTS`.
+    #: What the method needs, from :data:`KNOWN_REQUIREMENTS`: every such input it reads (an
+    #: input it only uses when present, such as RGB for colour, may stay undeclared).
     requires: ClassVar[frozenset[str]] = frozenset()
     #: Name of the single method a subclass implements.
     _call_name: ClassVar[str] = ""

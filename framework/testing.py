@@ -10,13 +10,28 @@ Third-party authors call it from their own pytest suite::
 
 It checks that the method:
 
-1. **params**: builds from its ``Params`` defaults, rejects an unknown key with a
-   :class:`ConfigError` naming it, and publishes a JSON-serialisable schema;
+1. **params**: every ``Params`` field has a non-empty description (``Field(..., description=...)``),
+   builds from its defaults, rejects an unknown key with a :class:`ConfigError` naming it, and
+   publishes a JSON-serialisable schema;
 2. **types**: returns a list of the type its stage produces, for objects that exist;
 3. **bad input**: raises :class:`InputError` for frames that do not meet its ``requires``
    (all-zero or missing depth, missing RGB, missing ground truth or extrinsics) and for inputs
    that name an unknown object;
-4. **determinism**: two instances built with the same seed, and one instance called twice,
+4. **undeclared inputs**: it reads only what it declares in ``requires``. For each input it does
+   not declare (and the scene has), it runs once with that input absent and must still run,
+   though it may return fewer results:
+
+   - "rgb", "depth": ``frame.rgb`` or ``frame.depth`` is None (the other image stays: a Frame
+     needs one);
+   - "extrinsics": ``frame.base_from_cam`` is None;
+   - "mesh": models without meshes (vertices, faces, normals and colours raise on any use,
+     caught even if the method swallows the error; diameter, box, symmetries and annotations
+     stay), and, unless it declares "keypoints", no models at all;
+   - "keypoints": models without ``annotations["keypoints"]``;
+   - "mask": upstream detections without masks;
+   - "gt": the ground truth is hidden from every call;
+
+5. **determinism**: two instances built with the same seed, and one instance called twice,
    give identical outputs.
 
 The default scene is a small rendered one: a box-shaped object standing in front of a wall,
@@ -27,12 +42,15 @@ returning a :class:`ContractScene`, and ``contract_params`` to the params to tes
 
 from __future__ import annotations
 
+import copy
 import json
-from collections.abc import Mapping
+import typing
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel
 
 from posekit.errors import ConfigError, InputError
 from posekit.stages import Stage
@@ -47,7 +65,7 @@ from posekit.types import (
     PoseHypothesis,
 )
 
-__all__ = ["ContractReport", "ContractScene", "check_contract", "default_scene", "perturb"]
+__all__ = ["ContractReport", "ContractScene", "check_contract", "default_scene", "perturb", "undocumented_params"]
 
 
 @dataclass
@@ -176,6 +194,126 @@ def _unknown_object_input(stage: Stage, scene: ContractScene) -> list[Any] | Non
     return None
 
 
+def _nested_models(annotation: Any) -> Iterator[type[BaseModel]]:
+    """The pydantic models inside a field's annotation (``Sub``, ``Sub | None``, ``list[Sub]``, ...)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        yield annotation
+    for arg in typing.get_args(annotation):
+        yield from _nested_models(arg)
+
+
+def undocumented_params(params_cls: type[BaseModel], prefix: str = "") -> list[str]:
+    """Dotted names of the fields of ``params_cls`` (and of its nested models) without a description."""
+    missing: list[str] = []
+    for name, info in params_cls.model_fields.items():
+        if not (info.description or "").strip():
+            missing.append(prefix + name)
+        for sub in _nested_models(info.annotation):
+            if sub is not params_cls:
+                missing.extend(undocumented_params(sub, f"{prefix}{name}."))
+    return missing
+
+
+class _AbsentReadError(Exception):
+    """A method used an input that the contract made absent because it is not in ``requires``."""
+
+
+class _Absent:
+    """Stands in for an undeclared input that cannot be None (a model's mesh arrays).
+
+    Any use (attribute, index, len, iteration, numpy conversion, arithmetic, comparison) raises,
+    and is logged so that a read is caught even when the method swallows the error.
+    """
+
+    __slots__ = ("_log", "_what")
+    __array_ufunc__ = None  # numpy defers to the reflected operators below
+
+    def __init__(self, what: str, log: list[str]) -> None:
+        self._what = what
+        self._log = log
+
+    def _read(self, *_args: Any, **_kwargs: Any) -> Any:
+        self._log.append(self._what)
+        raise _AbsentReadError(f"{self._what} is absent (not declared in requires)")
+
+    def __getattr__(self, name: str) -> Any:
+        return self._read()
+
+    def __repr__(self) -> str:
+        return f"<absent {self._what}>"
+
+
+# Special methods are looked up on the type, past __getattr__: each one is set explicitly.
+for _op in (
+    "getitem len iter contains array bool float int index hash eq ne lt le gt ge neg pos abs "
+    "add radd sub rsub mul rmul truediv rtruediv floordiv rfloordiv pow rpow matmul rmatmul"
+).split():
+    setattr(_Absent, f"__{_op}__", _Absent._read)
+
+_MESH_FIELDS = ("vertices", "faces", "vertex_normals", "vertex_colors")
+
+
+def _without_mesh(model: ObjectModel, log: list[str]) -> ObjectModel:
+    """A copy of ``model`` whose mesh arrays are absent; its models_info data (diameter, box, ...) stay."""
+    out = copy.copy(model)
+    for attr in _MESH_FIELDS:
+        if getattr(model, attr) is not None:
+            object.__setattr__(out, attr, _Absent(f"models[{model.obj_id}].{attr}", log))
+    return out
+
+
+def _unmasked(item: Any) -> Any:
+    if isinstance(item, Detection):
+        return item if item.mask is None else replace(item, mask=None)
+    if isinstance(item, PoseHypothesis) and item.detection is not None and item.detection.mask is not None:
+        return replace(item, detection=replace(item.detection, mask=None))
+    return item
+
+
+@dataclass
+class _AbsentCase:
+    requirement: str  # the undeclared requirement, e.g. "rgb"
+    reads: str  # what a failing method read, for messages: "frame.rgb"
+    absent: str  # how it was made absent: "frame.rgb = None"
+    scene: ContractScene
+    log: list[str] = field(default_factory=list)  # reads of _Absent stand-ins
+
+
+def _absent_cases(requires: frozenset[str], consumes: str | None, scene: ContractScene) -> list[_AbsentCase]:
+    """One scene per undeclared input that ``scene`` has, with that input absent."""
+    cases: list[_AbsentCase] = []
+    frame = scene.frame
+    # A Frame needs an image, so rgb and depth are each dropped only while the other is there.
+    droppable = {"rgb": frame.depth is not None, "depth": frame.rgb is not None, "base_from_cam": True}
+    for req, attr in (("rgb", "rgb"), ("depth", "depth"), ("extrinsics", "base_from_cam")):
+        if req not in requires and getattr(frame, attr) is not None and droppable[attr]:
+            bare = replace(scene, frame=replace(frame, **{attr: None}))
+            cases.append(_AbsentCase(req, f"frame.{attr}", f"frame.{attr} = None", bare))
+    if "mesh" not in requires and scene.models:
+        case = _AbsentCase("mesh", "the models' meshes", "models without meshes", scene)
+        case.scene = replace(scene, models={k: _without_mesh(m, case.log) for k, m in scene.models.items()})
+        cases.append(case)
+        if "keypoints" not in requires:
+            cases.append(_AbsentCase("mesh", "models", "no models (models = {})", replace(scene, models={})))
+    if "keypoints" not in requires and any("keypoints" in m.annotations for m in scene.models.values()):
+        models = {
+            k: replace(m, annotations={a: v for a, v in m.annotations.items() if a != "keypoints"})
+            for k, m in scene.models.items()
+        }
+        kps = "annotations['keypoints']"
+        cases.append(_AbsentCase("keypoints", f"models' {kps}", f"models without {kps}", replace(scene, models=models)))
+    upstream = [*scene.detections, *scene.hypotheses, *scene.poses]
+    if "mask" not in requires and consumes is not None and any(_unmasked(item) is not item for item in upstream):
+        unmasked = replace(
+            scene,
+            detections=[_unmasked(d) for d in scene.detections],
+            hypotheses=[_unmasked(h) for h in scene.hypotheses],
+            poses=[_unmasked(p) for p in scene.poses],
+        )
+        cases.append(_AbsentCase("mask", "detection masks", "upstream detections without masks", unmasked))
+    return cases
+
+
 def check_contract(
     method: str | type[Stage],
     *,
@@ -194,8 +332,13 @@ def check_contract(
     report = ContractReport(method=name)
     produced = {"detections": Detection, "poses": PoseHypothesis, "grasps": Grasp}
 
-    # 1. params
+    # 1. params (built first: that also resolves the annotations of nested models)
     defaults = cls.Params()
+    undocumented = undocumented_params(cls.Params)
+    assert not undocumented, (
+        f"{name}: Params field(s) without a description: {', '.join(undocumented)} "
+        "(give each one Field(..., description=...))"
+    )
     json.dumps(cls.Params.model_json_schema())
     assert cls.Params.model_validate(defaults.model_dump()) == defaults, f"{name}: Params defaults do not round-trip"
     try:
@@ -246,7 +389,25 @@ def check_contract(
         raise AssertionError(f"{name}: {label}: expected InputError, got a result")
     report.checks.append(f"bad input ({len(bad_cases)} cases)")
 
-    # 4. determinism
+    # 4. undeclared inputs absent: a fresh instance each, so no cache hides a read
+    absent_cases = _absent_cases(frozenset(cls.requires), cls.consumes, scene)
+    for case in absent_cases:
+        try:
+            _call(cls(params, seed=seed), case.scene)
+        except Exception as err:
+            reads = case.log[0] if case.log else case.reads
+            raise AssertionError(
+                f"{name}: reads {reads} without declaring {case.requirement!r} in requires: "
+                f"with {case.absent} it raised {type(err).__name__}: {err}"
+            ) from err
+        if case.log:
+            raise AssertionError(
+                f"{name}: reads {case.log[0]} without declaring {case.requirement!r} in requires "
+                f"(with {case.absent} that read raised, and the method caught it)"
+            )
+    report.checks.append(f"undeclared inputs absent ({len(absent_cases)} cases)")
+
+    # 5. determinism
     again = cls(params, seed=seed)
     first, second, repeat = _canonical(outputs), _canonical(_call(again, scene)), _canonical(_call(stage, scene))
     assert first == second, f"{name}: two instances with seed {seed} gave different outputs"
