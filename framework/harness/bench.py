@@ -28,7 +28,7 @@ import numpy as np
 from posekit.errors import ConfigError
 from posekit.harness.evaluate import evaluate_pipeline, load_eval_images, write_metrics_json
 from posekit.harness.executors import make_executor
-from posekit.harness.observers import ProgressObserver
+from posekit.harness.observers import ProgressObserver, StatusLine
 from posekit.harness.run import bop_dataset_name, bop_method_name, write_jsonl_record
 from posekit.metrics.grasp import ParallelGripper
 from posekit.registry import Registry, get_registry
@@ -144,7 +144,7 @@ def run_bench(
     dataset_name = bop_dataset_name(Path(dataset_root))
 
     all_records: dict[str, list[dict[str, Any]]] = {}
-    for pipe in pipes:
+    for i, pipe in enumerate(pipes, 1):
         pdir = out / pipe.name
         pdir.mkdir(parents=True, exist_ok=True)
         (pdir / "effective_config.json").write_text(json.dumps(pipe.effective_config(), indent=2) + "\n")
@@ -157,7 +157,8 @@ def run_bench(
         todo = [k for k in keys if (k.scene_id, k.im_id) not in done]
         timeout = frame_timeout_s if frame_timeout_s is not None else pipe.spec.config.frame_timeout_s
         runner = make_executor(executor, pipe, models, workers=workers, timeout_s=timeout, ray_address=ray_address)
-        observer = ProgressObserver(len(todo), pipe.name, enabled=progress)
+        label = f"{pipe.name} ({i}/{len(pipes)})" if len(pipes) > 1 else pipe.name
+        observer = ProgressObserver(len(todo), label, enabled=progress)
         registry.pm.register(observer)
         try:
             with observer, open(pred_path, "a", encoding="utf-8") as handle:
@@ -174,26 +175,43 @@ def run_bench(
 
     if not evaluate:
         return BenchResult(metrics={}, out_dir=out)
-    images = load_eval_images(dataset, keys)
-    targets = dataset.targets()
-    metrics: dict[str, Any] = {"dataset": dataset_name, "split": split_name, "frames": len(keys), "pipelines": {}}
-    evaluations = {}
-    for pipe in pipes:
-        entry, result = evaluate_pipeline(
-            all_records[pipe.name], images, models, targets=targets, gripper=pipeline_gripper(pipe)
-        )
-        metrics["pipelines"][pipe.name] = entry
-        evaluations[pipe.name] = result
-    metrics = write_metrics_json(out / "metrics.json", metrics)
-    bench = BenchResult(metrics=metrics, out_dir=out)
-    if reports:
-        bench.reports = _write_reports(out, metrics, evaluations, all_records, dataset, models)
+    # evaluation and the report take a while without a progress bar: say what is running
+    with StatusLine(enabled=progress) as status:
+        status.update("reading the ground truth")
+        images = load_eval_images(dataset, keys)
+        targets = dataset.targets()
+        metrics: dict[str, Any] = {"dataset": dataset_name, "split": split_name, "frames": len(keys), "pipelines": {}}
+        evaluations = {}
+        for i, pipe in enumerate(pipes, 1):
+            status.update(f"evaluating {pipe.name} ({i}/{len(pipes)})")
+            entry, result = evaluate_pipeline(
+                all_records[pipe.name], images, models, targets=targets, gripper=pipeline_gripper(pipe)
+            )
+            metrics["pipelines"][pipe.name] = entry
+            evaluations[pipe.name] = result
+        metrics = write_metrics_json(out / "metrics.json", metrics)
+        bench = BenchResult(metrics=metrics, out_dir=out)
+        if reports:
+            status.update("writing the report")
+            grippers = {pipe.name: pipeline_gripper(pipe) for pipe in pipes}
+            bench.reports = _write_reports(
+                out, metrics, evaluations, all_records, dataset, models, grippers=grippers,
+                status=lambda text: status.update(f"writing the report: {text}"),
+            )  # fmt: skip
     return bench
 
 
 def _write_reports(
-    out: Path, metrics: dict[str, Any], evaluations: dict[str, Any], records: Any, dataset: Any, models: Any
+    out: Path,
+    metrics: dict[str, Any],
+    evaluations: dict[str, Any],
+    records: Any,
+    dataset: Any,
+    models: Any,
+    **kwargs: Any,
 ) -> list[Path]:
     from posekit.harness.report import write_reports
 
-    return write_reports(out, metrics=metrics, evaluations=evaluations, records=records, dataset=dataset, models=models)
+    return write_reports(
+        out, metrics=metrics, evaluations=evaluations, records=records, dataset=dataset, models=models, **kwargs
+    )

@@ -24,7 +24,10 @@ from __future__ import annotations
 import base64
 import html
 import io
+import itertools
+import json
 import math
+import re
 import textwrap
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -144,6 +147,48 @@ def _is_number(v: Any) -> bool:
 def _one_line(text: Any, limit: int = 300) -> str:
     s = " ".join(str(text).split())
     return s if len(s) <= limit else s[: limit - 1] + "…"
+
+
+_DEFAULT_NAME = re.compile(r"obj_\d+")  # the BOP file stem, which says nothing about the object
+
+
+def object_names(models: Mapping[int, ObjectModel], dataset: Any = None) -> dict[int, str]:
+    """obj_id -> a readable name of each model.
+
+    In order: the ``name`` of the model's ``posekit`` annotations (models_info.json), the model's
+    own name unless it is the BOP file stem ``obj_%06d``, the names the synthetic generator wrote
+    into ``synth_info.json`` at the dataset root; else the file stem.
+    """
+    synth: dict[int, str] = {}
+    root = getattr(dataset, "root", None)
+    if root is not None:
+        try:
+            raw = json.loads((Path(root) / "synth_info.json").read_text(encoding="utf-8"))["models"]
+            synth = {int(k): str(v) for k, v in raw.items() if str(v).strip()}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            pass  # not a synthetic dataset, or an older one: the names stay as they are
+    out = {}
+    for obj_id, model in models.items():
+        annotated = (getattr(model, "annotations", None) or {}).get("name")
+        if isinstance(annotated, str) and annotated.strip():
+            out[obj_id] = annotated.strip()
+        elif model.name and not _DEFAULT_NAME.fullmatch(model.name):
+            out[obj_id] = model.name
+        else:
+            out[obj_id] = synth.get(obj_id, model.name or f"obj_{obj_id:06d}")
+    return out
+
+
+def object_label(obj_id: Any, names: Mapping[int, str]) -> str:
+    """ "cup_noodle (1)": the object's name with its id; "obj 1" when no name is known."""
+    try:
+        key = int(obj_id)
+    except (TypeError, ValueError):
+        return f"obj {obj_id}"
+    name = names.get(key)
+    if not name or _DEFAULT_NAME.fullmatch(name):
+        return f"obj {key}"
+    return f"{name} ({key})"
 
 
 # --------------------------------------------------------------------------------------------
@@ -371,8 +416,24 @@ def summary_table(pipelines: Mapping[str, Mapping[str, Any]]) -> Table:
                 _errors_cell(entry),
             ]
         )
-    better = [None, *["high"] * 6, "low", "low", None, "high", "high", "low", "low", None]
-    return Table("summary", SUMMARY_HEADERS, rows, better)
+    better: list[str | None] = [None, *["high"] * 6, "low", "low", None, "high", "high", "low", "low", None]
+    headers = list(SUMMARY_HEADERS)
+    # an older metrics.json has no such count: the column appears only when some entry has it
+    if any("frames_without_results" in e for e in pipelines.values()):
+        headers.append("Frames without results")
+        better.append(None)
+        for row, entry in zip(rows, pipelines.values(), strict=True):
+            row.append(_count_cell(entry, "frames_without_results"))
+    return Table("summary", headers, rows, better)
+
+
+def _count_cell(entry: Mapping[str, Any], key: str) -> Cell:
+    n = entry.get(key)
+    if not _is_number(n):
+        return Cell(None, null_reason(entry, key, f"{key!r} is not in this pipeline's metrics"), align="right")
+    frames = entry.get("frames")
+    text = f"{int(n)} of {int(frames)}" if _is_number(frames) else str(int(n))
+    return Cell(text, value=float(n), align="right")
 
 
 def stage_names(pipelines: Mapping[str, Mapping[str, Any]]) -> list[str]:
@@ -408,13 +469,16 @@ def per_object_table(
     pipelines: Mapping[str, Mapping[str, Any]],
     models: Mapping[int, ObjectModel],
     evaluations: Mapping[str, Any],
+    names: Mapping[int, str] | None = None,
 ) -> Table:
-    """One row per (object, pipeline): number of targets, AR and its parts, ADD-S recall."""
+    """One row per (object, pipeline): number of targets, AR and its parts, ADD-S recall.
+
+    ``names``: obj_id -> readable name (see :func:`object_names`; default: the models' names)."""
+    names = dict(names) if names is not None else {o: m.name for o, m in models.items()}
     obj_ids = sorted({int(k) for e in pipelines.values() for k in (e.get("per_object") or {})})
     rows = []
     for obj in obj_ids:
-        model = models.get(obj)
-        label = f"{obj}: {model.name}" if model is not None else str(obj)
+        label = object_label(obj, names)
         for name, entry in pipelines.items():
             scores = (entry.get("per_object") or {}).get(str(obj))
             ev = evaluations.get(name)
@@ -458,6 +522,190 @@ def collect_errors(records: Mapping[str, Sequence[Mapping[str, Any]]]) -> tuple[
                     rows.append(ErrorRow(name, frame, str(node), _one_line(message)))
         totals[name] = n
     return rows, totals
+
+
+@dataclass(frozen=True)
+class InstanceOutcome:
+    """The grasp and slot-placement outcome of one valid GT instance in one pipeline's frame.
+
+    ``grasp_ok`` is None when the pipeline plans no grasps at all (the grasp rate is then null).
+    """
+
+    pipeline: str
+    key: tuple[int, int]
+    gt_index: int
+    obj_id: int
+    grasp_ok: bool | None
+    grasp_reason: str
+    placement_ok: bool
+    placement_reason: str
+
+    @property
+    def failed(self) -> bool:
+        return self.grasp_ok is False or not self.placement_ok
+
+
+def instance_outcomes(
+    pipeline: str,
+    records: Sequence[Mapping[str, Any]],
+    frame: Callable[[tuple[int, int]], Any],
+    models: Mapping[int, ObjectModel],
+    *,
+    gripper: Any = None,
+) -> list[InstanceOutcome]:
+    """Each valid GT instance's grasp and placement outcome, with the reason of a failure.
+
+    The same choice and checks as :func:`posekit.harness.evaluate.grasp_outcomes` (the best-scoring
+    grasp of the object nearest the instance's centre, checked on the GT-posed mesh; the nearest
+    estimate in the 2 mm slot; a missing pose or grasp counts as a failure), so the successes here
+    give the rates of metrics.json.
+
+    Args:
+        pipeline: its name (copied into each outcome).
+        records: its predictions.jsonl records.
+        frame: (scene_id, im_id) -> :class:`~posekit.types.Frame` with ``gt``, or a str when the
+            frame cannot be read (skipped, as the evaluation skips it).
+        models: obj_id -> model.
+        gripper: the :class:`~posekit.metrics.grasp.ParallelGripper` the pipeline planned for.
+    """
+    from posekit.datasets.models import sample_points
+    from posekit.geometry.frames import gravity_from_extrinsics
+    from posekit.harness.evaluate import SLOT_CLEARANCE_M
+    from posekit.metrics.grasp import ParallelGripper, check_grasp, check_placement
+    from posekit.types import Grasp
+
+    gripper = gripper or ParallelGripper()
+    plans_grasps = any(r.get("grasps") for r in records)
+    samples: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    out = []
+    for rec in records:
+        key = (int(rec["scene_id"]), int(rec["im_id"]))
+        fr = frame(key)
+        if isinstance(fr, str) or fr.gt is None:
+            continue
+        gravity = gravity_from_extrinsics(fr.base_from_cam)
+        for index, gt in enumerate(fr.gt):
+            if gt.visib_fract is not None and gt.visib_fract < 0.1:
+                continue  # not a valid instance: the rates do not count it either
+            model = models.get(gt.obj_id)
+            g_ok: bool | None = None if not plans_grasps else False
+            g_why = "the pipeline plans no grasps" if not plans_grasps else ""
+            if model is None:
+                why = f"no model for obj_id {gt.obj_id}"
+                out.append(InstanceOutcome(pipeline, key, index, gt.obj_id, g_ok, g_why or why, False, why))
+                continue
+            centre = gt.cam_from_obj[:3, :3] @ model.center + gt.cam_from_obj[:3, 3]
+            poses = [p for p in rec.get("poses", []) if p["obj_id"] == gt.obj_id]
+            if poses:
+                est = min(poses, key=lambda p: np.linalg.norm(np.asarray(p["cam_from_obj"])[:3, 3] - centre))
+                placed = check_placement(np.asarray(est["cam_from_obj"]), gt.cam_from_obj, model, SLOT_CLEARANCE_M)
+                p_ok, p_why = placed.success, placed.reason
+            else:
+                p_ok, p_why = False, "no pose estimated for this object"
+            grasps = [g for g in rec.get("grasps", []) if g["obj_id"] == gt.obj_id]
+            if plans_grasps and not grasps:
+                g_why = "no grasp planned for this object"
+            elif grasps:
+                dist = [np.linalg.norm(np.asarray(g["cam_from_gripper"])[:3, 3] - centre) for g in grasps]
+                close = [g for g, d in zip(grasps, dist, strict=True) if d <= min(dist) + 0.02]
+                best = max(close, key=lambda g: g["score"])
+                if gt.obj_id not in samples:
+                    samples[gt.obj_id] = sample_points(model, 20000, np.random.default_rng(gt.obj_id))
+                pts, normals = samples[gt.obj_id]
+                grasp = Grasp(
+                    obj_id=best["obj_id"],
+                    cam_from_gripper=np.asarray(best["cam_from_gripper"]),
+                    approach=np.asarray(best["approach"]),
+                    width=best["width"],
+                    score=best["score"],
+                    pre_grasp_cam_from_gripper=np.asarray(best["pre_grasp_cam_from_gripper"]),
+                    kind=best.get("kind", "parallel"),
+                )
+                outcome = check_grasp(
+                    grasp, model, gt.cam_from_obj, gravity, points_obj=pts, normals_obj=normals, gripper=gripper
+                )
+                g_ok, g_why = outcome.success, outcome.reason
+            out.append(InstanceOutcome(pipeline, key, index, gt.obj_id, g_ok, g_why, p_ok, p_why))
+    return out
+
+
+def _rate_check(entry: Mapping[str, Any], outcomes: Sequence[InstanceOutcome]) -> str | None:
+    """A remark when the recomputed outcomes disagree with the rates in metrics.json."""
+    if not outcomes:
+        return None
+    n = len(outcomes)
+    mine = {
+        "grasp_success_rate": (
+            sum(o.grasp_ok is True for o in outcomes) / n if any(o.grasp_ok is not None for o in outcomes) else None
+        ),
+        "placement_success_rate": sum(o.placement_ok for o in outcomes) / n,
+    }
+    off = [
+        f"{key} {entry.get(key)} in metrics.json, {value:.3f} here"
+        for key, value in mine.items()
+        if value is not None and _is_number(entry.get(key)) and abs(float(entry[key]) - value) > 1e-9
+    ]
+    if not off:
+        return None
+    return "the failures listed were recomputed for this report and disagree with the metrics: " + "; ".join(off)
+
+
+def _outcome_text(ok: bool | None, reason: str) -> str:
+    if ok is None:
+        return f"n/a ({reason})" if reason else "n/a"
+    return "✓ ok" if ok else f"✗ {reason}"
+
+
+#: Columns of the failure table.
+FAILURE_HEADERS = ["Pipeline", "Frame", "Object", "Grasp", "Placement"]
+
+
+def failure_rows(
+    outcomes: Mapping[str, Sequence[InstanceOutcome]], names: Mapping[int, str]
+) -> tuple[list[list[str]], dict[str, str]]:
+    """The failure table (the first :data:`_MAX_ERRORS_LISTED` failed instances of each pipeline)
+    and each pipeline's one-line tally."""
+    rows: list[list[str]] = []
+    tally: dict[str, str] = {}
+    for name, outs in outcomes.items():
+        if not outs:
+            continue
+        n = len(outs)
+        g_fail = sum(o.grasp_ok is False for o in outs)
+        p_fail = sum(not o.placement_ok for o in outs)
+        grasp_part = f"grasp failed on {g_fail} of {n}" if any(o.grasp_ok is not None for o in outs) else "no grasps"
+        tally[name] = f"{grasp_part}, placement failed on {p_fail} of {n} instance(s)"
+        for o in [o for o in outs if o.failed][:_MAX_ERRORS_LISTED]:
+            rows.append(
+                [
+                    name,
+                    str(FrameId(*o.key)),
+                    object_label(o.obj_id, names),
+                    _outcome_text(o.grasp_ok, o.grasp_reason),
+                    _outcome_text(o.placement_ok, o.placement_reason),
+                ]
+            )
+    return rows, tally
+
+
+def symmetric_add_note(
+    pipelines: Mapping[str, Mapping[str, Any]], models: Mapping[int, ObjectModel], names: Mapping[int, str]
+) -> str | None:
+    """Why ADD is low (or 0) here, when some evaluated object is symmetric; None otherwise."""
+    evaluated = {int(k) for e in pipelines.values() for k in (e.get("per_object") or {})} or set(models)
+    sym = [o for o in sorted(evaluated) if o in models and models[o].is_symmetric]
+    if not sym:
+        return None
+    which = ", ".join(object_label(o, names) for o in sym)
+    scope = "Every object here is symmetric" if len(sym) == len(evaluated) else f"Symmetric objects here: {which}"
+    if len(sym) == len(evaluated):
+        scope += f" ({which})"
+    return (
+        f"ADD is not symmetry-aware. {scope}. ADD compares each model point with the same point at the true "
+        "pose, so a pose that is right up to the object's symmetry (a cup turned about its axis) counts as "
+        "wrong, and ADD reads low or 0 however good the estimates are. Read ADD-S for symmetric objects (it "
+        "takes the closest model point), and AR, MSSD and MSPD, which honour the symmetries."
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -517,6 +765,25 @@ def pareto_front(points: Mapping[str, tuple[float, float]]) -> list[str]:
 # --------------------------------------------------------------------------------------------
 
 
+#: A CDF uses a log x axis when the pipelines' errors span more than this ratio (p95 / median).
+_CDF_LOG_SPAN = 10.0
+
+
+def cdf_uses_log(series: Mapping[str, tuple[np.ndarray, int]]) -> bool:
+    """Whether the errors span so many decades that a linear axis would squash the small ones.
+
+    True when the largest per-pipeline 95th percentile exceeds :data:`_CDF_LOG_SPAN` × the
+    smallest per-pipeline median (for example 0.3° for one pipeline against 96° for another).
+    """
+    vals = [np.asarray(v, dtype=float) for v, _ in series.values() if len(v)]
+    meds = [float(np.median(v)) for v in vals]
+    meds = [m for m in meds if m > 0]
+    if not meds:
+        return False
+    top = max(float(np.percentile(v, 95)) for v in vals)
+    return top > _CDF_LOG_SPAN * min(meds)
+
+
 def error_cdf_figure(
     series: Mapping[str, tuple[np.ndarray, int]],
     *,
@@ -528,6 +795,10 @@ def error_cdf_figure(
 ) -> Any:
     """Cumulative distribution of an error, one curve per pipeline.
 
+    The x axis is logarithmic when the errors span decades (:func:`cdf_uses_log`), so that 0.3°
+    and 1.8° stay apart next to 96°; otherwise linear from 0 to 1.1 × the largest per-pipeline
+    95th percentile.
+
     Args:
         series: pipeline -> (errors (N,), denominator). y is the fraction of the denominator with
             an error at most x, so a curve ends below 1 when targets were missed.
@@ -535,20 +806,33 @@ def error_cdf_figure(
         colors: pipeline -> colour.
         threshold: an optional vertical reference line (for example ADD-S at 0.1 × diameter).
     """
+    from matplotlib.ticker import FuncFormatter
+
     fig = _new_figure(7.0, 4.2)
     ax = fig.add_subplot()
-    p95 = [float(np.percentile(v, 95)) for v, _ in series.values() if len(v)]
-    xmax = max(p95) * 1.1 if p95 else 1.0
-    if threshold is not None:
-        xmax = max(xmax, threshold * 1.5)
-    if not xmax > 0:
-        xmax = 1.0
+    log = cdf_uses_log(series)
+    vals_all = [np.asarray(v, dtype=float) for v, _ in series.values() if len(v)]
+    p95 = [float(np.percentile(v, 95)) for v in vals_all]
+    if log:
+        every = np.concatenate(vals_all)
+        positive = every[every > 0]
+        top = max(float(every.max()), threshold or 0.0) * 1.3
+        # errors of exactly 0 (or far below the rest) are drawn at the left edge
+        xmin = max(float(positive.min()) / 1.5, top * 1e-5)
+        xmax = top
+    else:
+        xmin = 0.0
+        xmax = max(p95) * 1.1 if p95 else 1.0
+        if threshold is not None:
+            xmax = max(xmax, threshold * 1.5)
+        if not xmax > 0:
+            xmax = 1.0
     for i, (name, (vals, denom)) in enumerate(series.items()):
         if not len(vals) or denom <= 0:
             continue
-        xs = np.sort(vals)
+        xs = np.maximum(np.sort(np.asarray(vals, dtype=float)), xmin)
         ys = np.arange(1, len(xs) + 1) / denom
-        xs = np.concatenate([[0.0], xs, [max(xmax, xs[-1]) * 1.05]])
+        xs = np.concatenate([[xmin], xs, [max(xmax, xs[-1]) * 1.05]])
         ys = np.concatenate([[0.0], ys, [ys[-1]]])
         ax.step(
             xs,
@@ -561,18 +845,105 @@ def error_cdf_figure(
         )
     if threshold is not None:
         ax.axvline(threshold, color="0.4", linewidth=1, linestyle=":", label=threshold_label)
-    ax.set_xlim(0, xmax)
+    if log:
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+        few_decades = math.log10(xmax / xmin) < 2.5  # label 2 and 5 only where they do not crowd
+        ax.xaxis.set_minor_formatter(
+            FuncFormatter(lambda v, _pos: f"{v:g}" if few_decades and f"{v:g}"[0] in "25" else "")
+        )
+        ax.tick_params(axis="x", which="minor", labelsize=7)
+        ax.grid(True, which="minor", alpha=0.12)
+    ax.set_xlim(xmin, xmax)
     ax.set_ylim(0, 1.02)
-    ax.set_xlabel(xlabel)
+    ax.set_xlabel(xlabel + (", log scale" if log else ""))
     ax.set_ylabel("fraction of targets with error ≤ x")
     ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(True, which="major", alpha=0.3)
+    ax.legend(loc="best" if log else "lower right", fontsize=8)
     return fig
+
+
+#: Label offsets tried around a point (points; x right, y up), nearest first.
+_LABEL_OFFSETS = ((8, 8), (8, -8), (-8, 8), (-8, -8), (11, 0), (-11, 0), (0, 11), (0, -11))
+_MARKER_RADIUS_PT = 7.0  # kept clear around each point: the marker (s=70) and most of its Pareto ring
+
+
+def place_labels(ax: Any, xy: Sequence[tuple[float, float]], labels: Sequence[str], *, fontsize: float = 8) -> list:
+    """Annotate each point with its label where it overlaps no other label, no marker and stays
+    inside the axes; returns the annotations.
+
+    A greedy search: the offsets of :data:`_LABEL_OFFSETS` at 1×, 2.2× and 3.5× their length
+    (a leader line joins a label set further away); when nothing is free, the place with the
+    least overlap. The figure's layout must be final (drawn once, engine frozen) before calling.
+    """
+    from matplotlib.text import Text
+
+    fig = ax.figure
+    renderer = fig.canvas.get_renderer()
+    to_px = fig.dpi / 72.0
+    axes_box = ax.get_window_extent(renderer)
+    centres = ax.transData.transform(np.asarray(xy, dtype=float).reshape(-1, 2))  # (N, 2) px
+    r = _MARKER_RADIUS_PT * to_px
+    obstacles = np.column_stack([centres - r, centres + r])  # (N, 4) x0, y0, x1, y1
+    placed: list[np.ndarray] = []
+    out = []
+
+    def overlap(box: np.ndarray, others: np.ndarray) -> float:
+        if not len(others):
+            return 0.0
+        w = np.clip(np.minimum(box[2], others[:, 2]) - np.maximum(box[0], others[:, 0]), 0, None)
+        h = np.clip(np.minimum(box[3], others[:, 3]) - np.maximum(box[1], others[:, 1]), 0, None)
+        return float((w * h).sum())
+
+    # the highest points first: their labels have the most room above
+    for i in sorted(range(len(labels)), key=lambda k: -centres[k, 1]):
+        best = None
+        for scale in (1.0, 2.2, 3.5):
+            for dx, dy in _LABEL_OFFSETS:
+                dx_s, dy_s = dx * scale, dy * scale
+                ann = ax.annotate(
+                    _plain(labels[i]),
+                    xy[i],
+                    xytext=(dx_s, dy_s),
+                    textcoords="offset points",
+                    fontsize=fontsize,
+                    ha="left" if dx > 0 else "right" if dx < 0 else "center",
+                    va="bottom" if dy > 0 else "top" if dy < 0 else "center",
+                    arrowprops={"arrowstyle": "-", "color": "0.45", "linewidth": 0.7} if scale > 1 else None,
+                    bbox={"boxstyle": "round,pad=0.15", "facecolor": "white", "edgecolor": "none", "alpha": 0.8},
+                    zorder=4,
+                )
+                ann.update_positions(renderer)
+                ext = Text.get_window_extent(ann, renderer)  # the text alone, without its leader line
+                box = np.array([ext.x0 - 2, ext.y0 - 1, ext.x1 + 2, ext.y1 + 1])
+                outside = (
+                    max(axes_box.x0 - box[0], 0) + max(box[2] - axes_box.x1, 0)
+                    + max(axes_box.y0 - box[1], 0) + max(box[3] - axes_box.y1, 0)
+                )  # fmt: skip
+                others = np.array(placed).reshape(-1, 4)
+                cost = overlap(box, obstacles) + overlap(box, others) + 1e3 * outside
+                if best is None or cost < best[0]:
+                    if best is not None:
+                        best[1].remove()
+                    best = (cost, ann, box)
+                else:
+                    ann.remove()
+                if cost == 0:
+                    break
+            if best is not None and best[0] == 0:
+                break
+        assert best is not None
+        placed.append(best[2])
+        out.append(best[1])
+    return out
 
 
 def accuracy_latency_figure(points: Mapping[str, tuple[float, float]], *, colors: Mapping[str, Any]) -> Any:
     """AR against median time per object (log x), with the Pareto front (faster and more accurate).
+
+    Each point is labelled with its pipeline's name, placed so that no two labels overlap
+    (:func:`place_labels`); the legend sits outside the axes.
 
     Args:
         points: pipeline -> (ms per object, AR).
@@ -580,7 +951,7 @@ def accuracy_latency_figure(points: Mapping[str, tuple[float, float]], *, colors
     """
     from matplotlib.ticker import FuncFormatter
 
-    fig = _new_figure(7.0, 4.6)
+    fig = _new_figure(8.6, 4.6)
     ax = fig.add_subplot()
     front = pareto_front(points)
     for i, (name, (lat, acc)) in enumerate(points.items()):
@@ -595,7 +966,6 @@ def accuracy_latency_figure(points: Mapping[str, tuple[float, float]], *, colors
             zorder=3,
             label=_plain(name),
         )
-        ax.annotate(_plain(name), (lat, acc), xytext=(6, 6), textcoords="offset points", fontsize=8)
     if front:
         fx = [points[n][0] for n in front]
         fy = [points[n][1] for n in front]
@@ -614,12 +984,16 @@ def accuracy_latency_figure(points: Mapping[str, tuple[float, float]], *, colors
     if lats:
         lo, hi = min(lats), max(lats)
         ax.set_xlim(lo / 2.0, hi * 2.5)
-    ax.set_ylim(-0.02, 1.05)
+    ax.set_ylim(-0.02, 1.08)
     ax.set_xlabel("median time per object (ms, log scale)")
     ax.set_ylabel("AR (BOP average recall)")
     ax.set_title("Accuracy against latency (up-left is better)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    fig.legend(loc="outside right upper", fontsize=8)
+    # fix the layout before placing the labels, so that the pixels they were placed by stay true
+    fig.canvas.draw()
+    fig.set_layout_engine("none")
+    place_labels(ax, list(points.values()), list(points))
     return fig
 
 
@@ -651,15 +1025,21 @@ def per_object_figure(
         ax.bar(offs, heights, width * 0.95, color=colors[name], label=_plain(name), hatch=hatch, edgecolor="white")
         for xo, v in zip(offs, vals, strict=True):
             ax.text(xo, (v or 0.0) + 0.01, NULL if v is None else f"{v:.2f}", ha="center", va="bottom", fontsize=7)
-    many = len(objs) > 4
     ticks = [_plain(object_labels.get(o, str(o))) for o in objs]
-    ax.set_xticks(x, ticks, rotation=30 if many else 0, ha="right" if many else "center")
+    ax.set_xticks(x, ticks)
     ax.set_ylim(0, 1.1)
     ax.set_xlabel("object")
     ax.set_ylabel("AR (BOP average recall)")
     ax.set_title("AR per object")
     ax.grid(True, axis="y", alpha=0.3)
     fig.legend(loc="outside right upper", fontsize=8, title="pipeline", title_fontsize=8)
+    many = len(objs) > 4
+    if not many and len(objs) > 1:  # slant the labels when side by side they run into each other
+        fig.canvas.draw()
+        boxes = [t.get_window_extent() for t in ax.get_xticklabels()]
+        many = any(a.x1 + 4 > b.x0 for a, b in itertools.pairwise(boxes))
+    if many:
+        ax.set_xticks(x, ticks, rotation=25, ha="right", rotation_mode="anchor")
     return fig
 
 
@@ -878,6 +1258,39 @@ class Overlay:
     image: np.ndarray
     notes: list[str]
     box: tuple[int, int, int, int] | None
+    chosen_grasps: list[int] = field(default_factory=list)  # indices into ``grasps``, drawn in full
+
+
+def chosen_grasps(grasps: Sequence[Mapping[str, Any]], poses: Sequence[Mapping[str, Any]] = ()) -> list[int]:
+    """Indices of the grasp a robot would execute on each object: the best-scoring one (the first
+    on a tie) among the grasps of each estimated instance.
+
+    A grasp belongs to the estimated pose of its ``obj_id`` nearest its position, so that two
+    instances of one object keep one grasp each; grasps of an object without a pose form one group.
+    """
+    centres: dict[Any, list[np.ndarray]] = {}
+    for pose in poses:
+        try:
+            t = np.asarray(pose["cam_from_obj"], dtype=float).reshape(4, 4)[:3, 3]
+        except (KeyError, TypeError, ValueError):
+            continue
+        centres.setdefault(pose.get("obj_id"), []).append(t)
+    best: dict[tuple[Any, int], tuple[float, int]] = {}
+    for i, grasp in enumerate(grasps):
+        obj_id = grasp.get("obj_id")
+        instance = -1
+        if obj_id in centres:
+            try:
+                tip = np.asarray(grasp["cam_from_gripper"], dtype=float).reshape(4, 4)[:3, 3]
+                instance = int(np.argmin(np.linalg.norm(np.asarray(centres[obj_id]) - tip, axis=1)))
+            except (KeyError, TypeError, ValueError):
+                pass
+        score = grasp.get("score")
+        score = float(score) if _is_number(score) else -math.inf
+        key = (obj_id, instance)
+        if key not in best or score > best[key][0]:
+            best[key] = (score, i)
+    return sorted(i for _, i in best.values())
 
 
 def _mask_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
@@ -902,6 +1315,7 @@ def draw_overlay(
     grasps: Sequence[Mapping[str, Any]] = (),
     draw_gt: bool = True,
     scale: int = 1,
+    other_grasps: str = "faint",
 ) -> Overlay:
     """The frame's image with GT contours, estimated contours and grasps drawn on it.
 
@@ -914,8 +1328,11 @@ def draw_overlay(
         models: obj_id -> model.
         poses: prediction records' poses (``obj_id``, ``cam_from_obj`` nested lists, metres).
         grasps: prediction records' grasps (``cam_from_gripper``, ``approach``, ``width``, ``kind``,
-            ``pre_grasp_cam_from_gripper``); the first 8 are drawn.
+            ``pre_grasp_cam_from_gripper``). The chosen grasp of each object (:func:`chosen_grasps`)
+            is drawn in full; a planner's other candidates only clutter the picture.
         draw_gt: draw the GT contours.
+        other_grasps: the other candidates: ``"faint"`` (blended in lightly, at most 40) or
+            ``"none"``.
         scale: integer enlargement of the image before drawing (so that lines stay thin on small
             images); the result is (scale·H, scale·W, 3).
     """
@@ -960,12 +1377,22 @@ def draw_overlay(
         _draw_contour(image, mask, EST_COLOR, thickness)
         boxes.append(_mask_box(mask))
     h, w = image.shape[:2]
-    for grasp in list(grasps)[:8]:
-        used = [(u, v) for u, v in _draw_grasp(image, grasp, intr, thickness) if 0 <= u < w and 0 <= v < h]
+    if other_grasps not in ("faint", "none"):
+        raise ValueError(f"other_grasps must be 'faint' or 'none', not {other_grasps!r}")
+    grasps = list(grasps)
+    chosen = chosen_grasps(grasps, poses)
+    others = [g for i, g in enumerate(grasps) if i not in set(chosen)][:40]
+    if others and other_grasps == "faint":
+        layer = image.copy()
+        for grasp in others:
+            _draw_grasp(layer, grasp, intr, max(1, thickness - 1))
+        cv2.addWeighted(layer, 0.3, image, 0.7, 0.0, dst=image)
+    for i in chosen:
+        used = [(u, v) for u, v in _draw_grasp(image, grasps[i], intr, thickness) if 0 <= u < w and 0 <= v < h]
         if used:
             us, vs = zip(*used, strict=True)
             boxes.append((min(us), min(vs), max(us) + 1, max(vs) + 1))
-    return Overlay(image, sorted(set(notes)), _union(boxes))
+    return Overlay(image, sorted(set(notes)), _union(boxes), chosen)
 
 
 def crop_box(
@@ -1044,7 +1471,7 @@ def overlay_figure(panels: Sequence[Panel], *, title: str, ncols: int = 3) -> An
     handles = [
         Line2D([], [], color=np.array(GT_COLOR) / 255, linewidth=2.5, label="ground truth contour"),
         Line2D([], [], color=np.array(EST_COLOR) / 255, linewidth=3, label="estimated contour"),
-        Line2D([], [], color=np.array(GRASP_COLOR) / 255, linewidth=2.5, label="grasp: approach arrow, fingers"),
+        Line2D([], [], color=np.array(GRASP_COLOR) / 255, linewidth=2.5, label="chosen grasp (others faint)"),
     ]
     for h in handles:
         h.set_path_effects([])
@@ -1092,6 +1519,8 @@ class _Context:
     dataset: Any
     models: Mapping[int, ObjectModel]
     colors: dict[str, Any]
+    names: dict[int, str] = field(default_factory=dict)  # obj_id -> readable name
+    outcomes: dict[str, list[InstanceOutcome]] = field(default_factory=dict)  # pipeline -> per GT instance
     problems: list[str] = field(default_factory=list)
     notes: dict[str, list[str]] = field(default_factory=dict)  # section -> remarks
     _frames: dict[tuple[int, int], Frame | str] = field(default_factory=dict)
@@ -1143,7 +1572,7 @@ def _cdf_images(ctx: _Context) -> list[ReportImage]:
                 series[name] = (vals, denom)
             else:
                 empty.append(name)
-        caption = f"{title}, one curve per pipeline."
+        caption = f"{title}, one curve per pipeline" + (" (log x axis)." if cdf_uses_log(series) else ".")
         if empty:
             caption += f" No matched estimate (not drawn): {', '.join(empty)}."
         if not series:
@@ -1196,8 +1625,7 @@ def _per_object_image(ctx: _Context) -> list[ReportImage]:
     if not any(per_obj.values()):
         ctx.notes.setdefault("per_object", []).append("No per-object scores (no target was evaluated).")
         return []
-    labels = {o: (ctx.models[o].name if o in ctx.models else str(o)) for d in per_obj.values() for o in d}
-    labels = {o: (f"{o}: {n}" if n != str(o) else n) for o, n in labels.items()}
+    labels = {o: object_label(o, ctx.names) for d in per_obj.values() for o in d}
     png = _safe_figure(
         ctx, "per-object plot", lambda: per_object_figure(per_obj, object_labels=labels, colors=ctx.colors)
     )
@@ -1243,7 +1671,8 @@ def _panel(
     parts = [caption] if caption else []
     n_p, n_g = len(record.get("poses") or []), len(record.get("grasps") or [])
     if not caption:
-        parts.append(f"{n_p} pose(s), {n_g} grasp(s)")
+        shown = f" ({len(drawn.chosen_grasps)} chosen)" if n_g > len(drawn.chosen_grasps) else ""
+        parts.append(f"{n_p} pose(s), {n_g} grasp candidate(s){shown}")
     errors = record.get("errors") or {}
     if errors:
         node, message = next(iter(errors.items()))
@@ -1274,8 +1703,8 @@ def _sample_keys(ctx: _Context, n: int) -> list[tuple[int, int]]:
     return [keys[i] for i in sorted(set(idx.tolist()))]
 
 
-def _error_caption(est: Mapping[str, Any], models: Mapping[int, ObjectModel]) -> str:
-    parts = [f"obj {est.get('obj_id')}"]
+def _error_caption(est: Mapping[str, Any], names: Mapping[int, str]) -> str:
+    parts = [object_label(est.get("obj_id"), names)]
     if est.get("mssd_m") is not None:
         parts.append(f"MSSD {est['mssd_m'] * 1e3:.1f} mm")
     if est.get("te_m") is not None:
@@ -1326,7 +1755,7 @@ def _overlay_images(ctx: _Context, max_overlays: int) -> list[ReportImage]:
 
         def build(name: str = name, chosen: list = chosen) -> Any:  # type: ignore[type-arg]
             panels = [
-                _panel(ctx, key, by_frame[name].get(key), f"frame {FrameId(*key)}", _error_caption(e, ctx.models))
+                _panel(ctx, key, by_frame[name].get(key), f"frame {FrameId(*key)}", _error_caption(e, ctx.names))
                 for key, e in chosen
             ]
             return overlay_figure(_cropped(panels, shared=False), title=f"{name}: worst estimates (largest MSSD)")
@@ -1358,6 +1787,7 @@ td.num { text-align: right; font-variant-numeric: tabular-nums; }
 td.null { color: #555; }
 td.best { font-weight: 700; }
 td.msg { white-space: normal; max-width: 760px; font-family: monospace; font-size: 12px; }
+td.ok { color: #1a7f37; }
 ol.notes { font-size: 12px; color: #444; margin-top: 4px; }
 sup a { text-decoration: none; color: #0072b2; }
 figure { margin: 10px 0 22px; } figcaption { font-size: 13px; color: #444; max-width: 1000px; }
@@ -1433,8 +1863,9 @@ def _header_lines(ctx: _Context) -> tuple[str, str]:
 
 
 _OVERLAY_LEGEND = (
-    "Contours: ground truth in sky blue, estimates in yellow (each outlined in black); grasps in purple "
-    "(arrow: approach from the pre-grasp pose; two finger segments joined by the palm, spaced by the "
+    "Contours: ground truth in sky blue, estimates in yellow (each outlined in black). Grasps in purple: "
+    "the chosen grasp of each object (its best-scoring candidate) in full, the planner's other candidates "
+    "faint (arrow: approach from the pre-grasp pose; two finger segments joined by the palm, spaced by the "
     "opening width; a circle for suction; an approach seen end-on is a circled cross). Each image is cropped "
     "around what is drawn."
 )
@@ -1443,18 +1874,70 @@ _OVERLAY_LEGEND = (
 _SECTION_INTRO = {
     "cdf": (
         "Each curve is the fraction of targets whose best-matching estimate has an error at most x; targets "
-        "without an estimate count as failures, so a curve can end below 1. The x axis ends at 1.1 × the "
-        "largest per-pipeline 95th percentile."
+        "without an estimate count as failures, so a curve can end below 1. When the pipelines' errors span "
+        "more than a decade the x axis is logarithmic, so that small errors (0.3° against 1.8°) stay apart "
+        "beside large ones; otherwise it is linear and ends at 1.1 × the largest per-pipeline 95th percentile."
     ),
     "samples": _OVERLAY_LEGEND,
     "worst": _OVERLAY_LEGEND,
 }
 
 
+_FAILURES_INTRO = (
+    "Each valid ground-truth instance (at least 10 % visible) is checked with the pipeline's best-scoring "
+    "grasp of that object nearest the instance, on the true pose and mesh (contact, closing width, approach "
+    "and support collisions), and with its nearest estimated pose in the 2 mm slot. A missing pose or grasp "
+    "counts as a failure. Listed: the instances where either failed, with the reason (the first "
+    f"{_MAX_ERRORS_LISTED} of each pipeline)."
+)
+
+
+def _failures_markdown(ctx: _Context) -> list[str]:
+    rows, tally = failure_rows(ctx.outcomes, ctx.names)
+    if not tally:
+        return []
+    out = ["## Grasp and placement failures", "", _FAILURES_INTRO, ""]
+    out += [f"- {name}: {text}" for name, text in tally.items()] + [""]
+    out += [f"> {r}" for r in ctx.notes.get("failures", [])] + ([""] if ctx.notes.get("failures") else [])
+    if not rows:
+        return [*out, "Every valid instance was grasped and placed.", ""]
+
+    def esc(text: str) -> str:
+        return text.replace("|", "\\|")
+
+    out += ["| " + " | ".join(FAILURE_HEADERS) + " |", "|" + "---|" * len(FAILURE_HEADERS)]
+    out += ["| " + " | ".join(esc(c) for c in row) + " |" for row in rows]
+    return [*out, ""]
+
+
+def _failures_html(ctx: _Context) -> list[str]:
+    esc = html.escape
+    rows, tally = failure_rows(ctx.outcomes, ctx.names)
+    if not tally:
+        return []
+    out = ['<h2 id="failures">Grasp and placement failures</h2>', f"<p>{esc(_FAILURES_INTRO)}</p>", "<ul>"]
+    out += [f"<li>{esc(name)}: {esc(text)}</li>" for name, text in tally.items()] + ["</ul>"]
+    out += [f'<p class="remark">{esc(r)}</p>' for r in ctx.notes.get("failures", [])]
+    if not rows:
+        return [*out, "<p>Every valid instance was grasped and placed.</p>"]
+    out.append('<div class="scroll"><table id="failures-table"><thead><tr>')
+    out += [f"<th>{esc(h)}</th>" for h in FAILURE_HEADERS] + ["</tr></thead><tbody>"]
+    for row in rows:
+        cells = "".join(f"<td>{esc(c)}</td>" for c in row[:3])
+        cells += "".join(f'<td class="{"ok" if c.startswith("✓") else "msg"}">{esc(c)}</td>' for c in row[3:])
+        out.append(f"<tr>{cells}</tr>")
+    out.append("</tbody></table></div>")
+    return out
+
+
 def render_markdown(ctx: _Context, tables: dict[str, Table], images: list[ReportImage], errors: Any) -> str:
     """The text of report.md."""
     title, meta = _header_lines(ctx)
     out = [f"# {title}", "", meta, "", "## Summary", "", _HOW_TO_READ, "", table_markdown(tables["summary"]), ""]
+    add_note = symmetric_add_note(ctx.pipelines, ctx.models, ctx.names)
+    if add_note:
+        out += [f"> **Why ADD is low:** {add_note}", ""]
+    out += _failures_markdown(ctx)
     for section, heading in _SECTIONS:
         imgs = [im for im in images if im.section == section]
         remarks = ctx.notes.get(section, [])
@@ -1498,6 +1981,10 @@ def render_html(ctx: _Context, tables: dict[str, Table], images: list[ReportImag
         f"<p>{esc(_HOW_TO_READ)}</p>",
         table_html(tables["summary"]),
     ]
+    add_note = symmetric_add_note(ctx.pipelines, ctx.models, ctx.names)
+    if add_note:
+        out.append(f'<p class="remark" id="add-note"><b>Why ADD is low:</b> {esc(add_note)}</p>')
+    out += _failures_html(ctx)
     for section, heading in _SECTIONS:
         imgs = [im for im in images if im.section == section]
         remarks = ctx.notes.get(section, [])
@@ -1531,6 +2018,8 @@ def write_reports(
     dataset: Any,
     models: Mapping[int, ObjectModel],
     max_overlays: int = 6,
+    grippers: Mapping[str, Any] | None = None,
+    status: Callable[[str], None] | None = None,
 ) -> list[Path]:
     """Write ``report.md``, ``report.html`` and ``plots/*.png`` into ``out_dir``.
 
@@ -1545,6 +2034,11 @@ def write_reports(
         models: obj_id -> model (contours, diameters, names).
         max_overlays: overlay panels per set: ``ceil(max_overlays / 2)`` sample frames (each with
             one panel per pipeline) and ``floor(max_overlays / 2)`` worst estimates per pipeline.
+        grippers: pipeline -> the :class:`~posekit.metrics.grasp.ParallelGripper` it planned for
+            (None or missing: the default gripper), to list the failed grasps as the evaluation
+            judged them.
+        status: called with a short text as each part starts ("plots", "overlays", ...), for a
+            progress line.
 
     Returns:
         The paths written: report.md, report.html, then the PNGs in plots/.
@@ -1560,6 +2054,7 @@ def write_reports(
             recs = records.get(name) or []
             pipelines[name] = {_NOT_EVALUATED: True, "time_ms": timing_ms(recs) if recs else {}}
     palette = _palette(len(pipelines))
+    say = status or (lambda _text: None)
     ctx = _Context(
         metrics=metrics,
         pipelines=pipelines,
@@ -1568,16 +2063,33 @@ def write_reports(
         dataset=dataset,
         models=models,
         colors=dict(zip(pipelines, palette, strict=True)),
+        names=object_names(models, dataset),
     )
+    say("checking grasps and placements")
+    for name in pipelines:
+        try:
+            outs = instance_outcomes(
+                name, records.get(name) or [], ctx.frame, models, gripper=(grippers or {}).get(name)
+            )
+        except Exception as exc:  # the report goes on without this pipeline's failure list
+            ctx.problems.append(f"grasp/placement failures of {name}: {type(exc).__name__}: {_one_line(exc, 300)}")
+            continue
+        ctx.outcomes[name] = outs
+        remark = _rate_check(pipelines[name], outs)
+        if remark:
+            ctx.notes.setdefault("failures", []).append(f"{name}: {remark}")
     tables = {
         "summary": summary_table(pipelines),
         "stages": stage_table(pipelines),
-        "per_object": per_object_table(pipelines, models, evaluations),
+        "per_object": per_object_table(pipelines, models, evaluations, ctx.names),
     }
     images: list[ReportImage] = []
+    say("drawing plots")
     for builder in (_latency_image, _cdf_images, _per_object_image, _stage_image):
         images.extend(builder(ctx))
+    say("drawing overlays")
     images.extend(_overlay_images(ctx, max(0, int(max_overlays))))
+    say("writing report.md and report.html")
     for im in images:
         im.stem = _safe_stem(im.stem)
     errors = collect_errors(records)

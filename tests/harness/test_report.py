@@ -256,3 +256,176 @@ def test_pareto_front() -> None:
     points = {"fast": (1.0, 0.4), "slow_good": (10.0, 0.9), "dominated": (5.0, 0.3), "tie": (1.0, 0.4)}
     assert pareto_front(points) == ["fast", "tie", "slow_good"]
     assert pareto_front({}) == []
+
+
+# --------------------------------------------------------------------------------------------
+# What a robotics engineer reads: chosen grasps, readable axes and labels, names, ADD, failures
+# --------------------------------------------------------------------------------------------
+
+
+def test_overlay_draws_the_chosen_grasp_of_each_object(tiny: tuple[BopDataset, dict[str, Any]]) -> None:
+    from posekit.harness.report import chosen_grasps
+
+    dataset, bench = tiny
+    frame = dataset.frame(FrameId(0, 0))
+    gt = frame.gt[0].cam_from_obj
+    grasps = []
+    for obj_id, score, dx in ((1, 0.2, -0.01), (1, 0.9, 0.0), (1, 0.5, 0.01), (2, 0.3, 0.02), (2, 0.4, -0.02)):
+        g = grasp_at(gt, width=0.03)
+        g.update(obj_id=obj_id, score=score)
+        g["cam_from_gripper"][0][3] += dx
+        grasps.append(g)
+    poses = [{"obj_id": 1, "cam_from_obj": offset_pose(gt, 2.0, 1.0)}]
+    assert chosen_grasps(grasps, poses) == [1, 4]  # the best score of each object
+    models = bench["models"]
+    drawn = draw_overlay(frame, models, poses=poses, grasps=grasps, other_grasps="none", scale=4)
+    assert drawn.chosen_grasps == [1, 4]
+    only_best = draw_overlay(frame, models, poses=poses, grasps=[grasps[1], grasps[4]], other_grasps="none", scale=4)
+    assert np.array_equal(drawn.image, only_best.image)  # the 3 other candidates are not drawn
+    faint = draw_overlay(frame, models, poses=poses, grasps=grasps, scale=4)
+    assert faint.chosen_grasps == [1, 4] and not np.array_equal(faint.image, drawn.image)
+    # the chosen grasps are drawn in full on top: their pixels match the plain drawing there
+    purple = np.all(only_best.image == np.array([204, 121, 167], dtype=np.uint8), axis=2)
+    assert purple.sum() > 20 and np.array_equal(faint.image[purple], only_best.image[purple])
+    # two instances of one object keep one grasp each (the nearest pose owns a grasp)
+    far = np.array(gt, dtype=float)
+    far[0, 3] += 0.2
+    two = [*poses, {"obj_id": 1, "cam_from_obj": far.tolist()}]
+    g_far = grasp_at(far, width=0.03)
+    g_far["score"] = 0.1
+    assert chosen_grasps([*grasps[:3], g_far], two) == [1, 3]
+
+
+def test_cdf_uses_a_log_axis_when_errors_span_decades() -> None:
+    from posekit.harness.report import error_cdf_figure
+
+    rng = np.random.default_rng(0)
+    colors = {"fine": "C0", "coarse": "C1", "flipped": "C2"}
+    series = {
+        "fine": (0.3 * (1 + 0.1 * rng.random(20)), 20),
+        "coarse": (1.8 * (1 + 0.1 * rng.random(20)), 20),
+        "flipped": (96.0 * (1 + 0.1 * rng.random(20)), 20),
+    }
+    fig = error_cdf_figure(series, title="re", xlabel="re (°)", colors=colors)
+    ax = fig.axes[0]
+    assert ax.get_xscale() == "log"
+    lo, hi = ax.get_xlim()
+    assert 0 < lo < 0.3 and hi > 96.0 * 1.1
+    # 0.3° and 1.8° are far apart on the axis, not squashed against it
+    fig.canvas.draw()
+    px = ax.transData.transform([[0.33, 0.5], [1.98, 0.5]])[:, 0]
+    assert px[1] - px[0] > 0.2 * ax.get_window_extent().width
+    narrow = {"fine": series["fine"], "coarse": series["coarse"]}
+    ax2 = error_cdf_figure(narrow, title="re", xlabel="re (°)", colors=colors).axes[0]
+    assert ax2.get_xscale() == "linear" and ax2.get_xlim()[1] <= 1.1 * np.percentile(series["coarse"][0], 95) + 1e-9
+
+
+def test_accuracy_latency_labels_do_not_overlap() -> None:
+    from matplotlib.text import Text
+
+    from posekit.harness.report import _palette, accuracy_latency_figure
+
+    names = ["paper000_fibonacci_icp", "paper000_single_icp", "baseline_open3d_icp", "paper000_random_icp"]
+    points = dict(zip(names, [(100.0, 0.90), (108.0, 0.905), (116.0, 0.90), (104.0, 0.89)], strict=True))
+    fig = accuracy_latency_figure(points, colors=dict(zip(names, _palette(4), strict=True)))
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    ax = fig.axes[0]
+    labels = {t.get_text(): Text.get_window_extent(t, renderer) for t in ax.texts}
+    assert set(labels) == set(names)
+    boxes = list(labels.values())
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1 :]:
+            assert not a.overlaps(b), (a, b)
+    marker_r = 4.0 * fig.dpi / 72  # the markers (s=70) are ~8 pt across
+    axes_box = ax.get_window_extent(renderer)
+    for lat, acc in points.values():
+        x, y = ax.transData.transform((lat, acc))
+        for box in boxes:
+            assert not (
+                box.x0 < x + marker_r and box.x1 > x - marker_r and box.y0 < y + marker_r and box.y1 > y - marker_r
+            )
+    for box in boxes:
+        assert axes_box.x0 <= box.x0 and box.x1 <= axes_box.x1 and axes_box.y0 <= box.y0 and box.y1 <= axes_box.y1
+
+
+def test_objects_are_named(tiny: tuple[BopDataset, dict[str, Any]], tmp_path: Path) -> None:
+    import json
+    import shutil
+
+    from posekit.harness.report import object_label, object_names
+
+    dataset, bench = tiny
+    root = tmp_path / "named"
+    shutil.copytree(dataset.root, root)
+    (root / "synth_info.json").write_text(json.dumps({"models": {"1": "brake_plate"}}))
+    named = BopDataset(root)
+    models = named.models()
+    assert models[1].name == "obj_000001"  # the BOP file stem says nothing
+    assert object_names(models, named) == {1: "brake_plate"}
+    assert object_label(1, object_names(models, named)) == "brake_plate (1)"
+    annotated = {1: replace(models[1], annotations={**models[1].annotations, "name": "plate_A"})}
+    assert object_names(annotated, named) == {1: "plate_A"}  # models_info's posekit name wins
+    assert object_label(1, object_names(models)) == "obj 1"
+    paths = write_reports(tmp_path / "out", dataset=named, max_overlays=2, **{**bench, "models": models})
+    md, page = paths[0].read_text(), paths[1].read_text()
+    assert "| brake_plate (1) | good |" in md and "<td>brake_plate (1)</td>" in page
+    assert "obj_000001" not in md and "obj_000001" not in page
+
+
+def test_add_note_only_for_symmetric_objects(tiny: tuple[BopDataset, dict[str, Any]], tmp_path: Path) -> None:
+    dataset, bench = tiny
+    plain = {1: replace(bench["models"][1], symmetries_discrete=(), symmetries_continuous=())}
+    paths = write_reports(tmp_path / "plain", dataset=dataset, max_overlays=0, **{**bench, "models": plain})
+    assert "not symmetry-aware" not in paths[0].read_text() and "not symmetry-aware" not in paths[1].read_text()
+    axis = {"axis": np.array([0.0, 0.0, 1.0]), "offset": np.zeros(3)}
+    sym = {1: replace(bench["models"][1], symmetries_continuous=(axis,))}
+    paths = write_reports(tmp_path / "sym", dataset=dataset, max_overlays=0, **{**bench, "models": sym})
+    md, page = paths[0].read_text(), paths[1].read_text()
+    summary = md.split("## Summary", 1)[1].split("\n## ", 1)[0]
+    assert "ADD is not symmetry-aware" in summary and "Read ADD-S for symmetric objects" in summary
+    assert 'id="add-note"' in page and "ADD is not symmetry-aware" in page
+
+
+def test_failed_grasps_and_placements_are_listed_with_reasons(
+    tiny: tuple[BopDataset, dict[str, Any]], tmp_path: Path
+) -> None:
+    from posekit.harness.report import instance_outcomes
+
+    dataset, bench = tiny
+    keys = dataset.keys()
+    gts = {k: dataset.frame(k, load_masks=False).gt[0].cam_from_obj for k in keys}
+    models = bench["models"]
+
+    def missed(k: FrameId) -> dict[str, Any]:
+        g = grasp_at(gts[k])
+        g["cam_from_gripper"][0][3] += 0.3  # 30 cm beside the object: the fingers close on air
+        return g
+
+    records = {
+        "miss": [record(k, [offset_pose(gts[k], 0.1, 0.05)], grasps=[missed(k)]) for k in keys[:3]]
+        + [record(keys[3], [offset_pose(gts[keys[3]], 25.0, 10.0)], grasps=[missed(keys[3])])]
+    }
+    images = load_eval_images(dataset, keys)
+    entry, result = evaluate_pipeline(records["miss"], images, models, targets=dataset.targets())
+    entry["frames_without_results"] = 1
+    assert entry["grasp_success_rate"] == 0.0 and 0.0 < entry["placement_success_rate"] < 1.0
+    outs = instance_outcomes("miss", records["miss"], lambda k: dataset.frame(FrameId(*k), load_masks=False), models)
+    assert len(outs) == 4 and all(o.grasp_ok is False for o in outs)
+    assert sum(o.placement_ok for o in outs) / 4 == entry["placement_success_rate"]  # the same checks as metrics.json
+    metrics = {"dataset": "tiny", "split": "test", "frames": len(keys), "pipelines": {"miss": entry}}
+    paths = write_reports(
+        tmp_path, metrics=metrics, evaluations={"miss": result}, records=records, dataset=dataset, models=models,
+        max_overlays=0,
+    )  # fmt: skip
+    md, page = paths[0].read_text(), paths[1].read_text()
+    section = md.split("## Grasp and placement failures", 1)[1].split("\n## ", 1)[0]
+    assert "miss: grasp failed on 4 of 4, placement failed on 1 of 4 instance(s)" in section
+    assert "| miss | 000000/000000 | obj 1 | ✗ no contact: the fingers close on nothing | ✓ ok |" in section
+    far = re.escape(str(keys[3]))
+    assert re.search(rf"\| miss \| {far} \| obj 1 \| ✗ no contact[^|]*\| ✗ a corner moves [\d.]+ mm", section)
+    assert "disagree" not in section
+    html_section = page.split('<h2 id="failures">', 1)[1].split("<h2>", 1)[0]
+    assert "no contact: the fingers close on nothing" in html_section and str(keys[3]) in html_section
+    rows = summary_rows(md)
+    assert rows["miss"]["Frames without results"] == "1 of 4"
