@@ -9,7 +9,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from conftest import FIXTURES, install_fixture_packages, source_copy
+from packaging_helpers import FIXTURES, install_fixture_packages, source_copy
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE_SOURCES = ("pyproject.toml", "setup.py", "README.md", "registry.yaml", "framework", "plugins", "pipelines")
