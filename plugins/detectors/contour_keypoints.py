@@ -1,63 +1,16 @@
-"""Classical keypoints of a flat part: its top-face outline from depth, corners by shape (paper 002, § 5.1).
+"""Classical keypoints of a flat part from depth: support plane, top face, corners by shape (paper 002, § 5.1).
 
-Paper 002 finds the brake plate's five keypoints (four outline corners and the reference point
-at the centre of the top face) with a trained YOLO-v8-pose model. This detector finds the same
-keypoints without training, from the geometry the paper's set-up guarantees (a part lying on
-the line under a camera 750 mm above it, § 3):
-
-1. **Support plane** (the line): RANSAC on the back-projected depth (strided), restricted to the
-   points whose depth is within ``support_window`` of ``camera_height_m``: the floor seen around
-   the line covers more pixels than the line itself and would otherwise win.
-2. **Parts**: pixels standing more than ``min_height_m`` above that plane (and less than the
-   model's diameter), opened, then connected components. A component must have about the
-   projected area of the model's top face at its depth (``area_ratio`` limits, from the model's
-   outline area, the focal length and the face's tilt) — this rejects the side rails, specks and
-   clutter.
-3. **Top face**: depth, not colour, separates it from the plate's rim and from a wedge under a
-   tilted plate: the component's dominant plane (RANSAC) is the face, and its pixels (with the
-   specular dropout holes closed) are the face mask. Depth is used rather than the RGB because a
-   metal plate tilted away from the light is barely brighter than the belt and its rim and a
-   supporting wedge can be as bright as its face, while the face is always a plane of its own
-   standing ≥ 8 mm above the line.
-4. **Corners**: the face mask's outer contour, its convex hull simplified by ``cv2.approxPolyDP``
-   (the polygon), and every ordered choice of four of its vertices as a hypothesis for the model's
-   corner keypoints (in their counter-clockwise order). Each hypothesis is back-projected onto the
-   face plane and the model's corners are fitted to it by a 2-D *rigid* motion in that plane
-   (batched Kabsch): a proper rotation, so a mirrored assignment cannot fit (the camera sees the
-   top face), and the true size, so a wrong one leaves a residual. The model's whole outline
-   (notch, slanted ends, arched top), moved by each fit and projected, is scored by its mean
-   distance to the contour; the best hypothesis fixes the order. That is what disambiguates it:
-   the straight long edge is the bottom, the arch the top, the notch sits by the bottom-right corner.
-5. **Refinement**: the plate-to-image homography of the chosen four vertices is refined by least
-   squares so that the model outline lies on the sub-pixel edge of the face mask (the zero level
-   of its signed distance, half-way between pixel centres inside and outside); the corners are
-   the refined homography's images of the model corners. ``cv2.cornerSubPix`` on the grey image
-   can then move each corner onto the intensity corner (``subpix_window_px`` > 0), but it is off
-   by default: on the brake-plates frames it *raised* the mean corner error (flat plates 0.33 →
-   0.40–0.50 px, tilted ones 1.01 → 1.02–1.36 px for windows of 1–3 px), the plate's corners being
-   small, obtuse at the arch, and next to the plate's own rim on a tilted plate.
-6. **Other keypoints** (the reference point): the homography from the four corners maps each
-   remaining keypoint's position on the face plane into the image. For the reference point (the
-   centre of the top face's box) this is its exact perspective image, which neither the contour's
-   centroid (the area centroid, pulled by the arch and the notch) nor the moments' centre are:
-   both differ from the box centre on this outline, and neither is invariant to perspective.
-
-Accuracy on the ``brake-plates`` frames (24 frames, seed 1, 3 scenes × the 4 poses of Table 2 ×
-1280×720 and 640×480): all 24 plates found, median keypoint error 0.4 px, 90th percentile 2.4 px,
-largest 3.1 px (the ±45° tilted plates, whose raised end loses depth), and PnP (iterative) from
-them within 4 mm (median; 7 mm at most) at 1280×720 and 7 mm (12 mm) at 640×480.
-
-The model side is computed once per model: the keypoints must be coplanar (the plane of the top
-face), corner keypoints are those on the model's outline (its silhouette projected orthogonally
-onto that plane, rasterised at 0.25 mm), and exactly four are needed. Outputs: a Detection per
-part with obj_id, score (1 − mean outline misfit / ``max_outline_error_px``), bbox and mask of the
-top face, keypoints (K, 2) in the model's order, and ``angle_rad`` (the image angle of the
-object's x axis, as ``detectors.ground_truth`` defines it).
+Paper 002 finds the brake plate's four outline corners and reference point with YOLO-v8-pose;
+this detector finds them without training. A RANSAC support plane
+(:func:`posekit.geometry.planes.fit_planes_ransac`), the parts standing above it, each part's
+top face as its own plane, the face outline's hull vertices matched to the model's corners by a
+batched 2-D rigid fit, then a plate-to-image homography refined onto the sub-pixel edge of the
+face; the other keypoints are the homography's images. Rationale and accuracy:
+docs/methods/002.md, ``detectors.contour_keypoints``.
 """
 
 from __future__ import annotations
 
-import functools
 import itertools
 from dataclasses import dataclass
 from typing import Any
@@ -68,11 +21,11 @@ from pydantic import Field
 
 from posekit.errors import InputError
 from posekit.geometry.camera import pixel_rays
-from posekit.plugins.detectors.depth_clusters import fit_planes_ransac
+from posekit.geometry.planes import fit_planes_ransac, principal_plane
 from posekit.stages import Detector, Models, StageParams
-from posekit.types import CameraIntrinsics, Detection, Frame, ObjectModel
+from posekit.types import Detection, Frame, ObjectModel
 
-__all__ = ["ContourKeypointDetector", "PlateTemplate", "default_plate_scene", "plate_scene", "plate_template"]
+__all__ = ["ContourKeypointDetector", "PlateTemplate", "plate_template"]
 
 _RASTER_M = 2.5e-4  # model outline raster, metres per pixel
 _OUTLINE_STEP_M = 1e-3  # spacing of the outline samples scored against the contour
@@ -121,9 +74,7 @@ def plate_template(model: ObjectModel, *, planarity_tolerance_m: float = 1e-3) -
     kps = np.asarray(model.annotations["keypoints"], dtype=np.float64).reshape(-1, 3)
     if len(kps) < 4:
         raise InputError(f"{where}: annotations.keypoints: need at least 4 (the face corners), got {len(kps)}")
-    origin = kps.mean(axis=0)
-    _, sing, vt = np.linalg.svd(kps - origin)
-    rms = sing[-1] / np.sqrt(len(kps)) if len(sing) == 3 else 0.0
+    origin, vt, rms = principal_plane(kps)
     if rms > planarity_tolerance_m:
         raise InputError(f"{where}: annotations.keypoints: not coplanar ({rms * 1e3:.3g} mm RMS off their plane)")
     normal = vt[2]
@@ -348,29 +299,35 @@ class ContourKeypointDetector(Detector):
             0.3, gt=0, lt=1, description="support plane sought at depths within ± this fraction of camera_height_m"
         )
         plane_distance_m: float = Field(
-            0.003, gt=0, description="RANSAC inlier distance of the support and face planes (D435 σ ≈ 1.2 mm at 0.75 m)"
+            0.003,
+            gt=0,
+            description="RANSAC inlier distance of the support and face planes, m (D435: σ ≈ 1.2 mm at 0.75 m)",
         )
         min_height_m: float = Field(
-            0.004, gt=0, description="a part stands this far above the support: half the 8 mm plate (paper 002 § 6)"
+            0.004, gt=0, description="least height of a part above the support, m: half the 8 mm plate (paper 002 § 6)"
         )
         plane_sample_stride: int = Field(4, ge=1, description="pixel stride of the points used for the support RANSAC")
         ransac_iterations: int = Field(200, ge=10, description="plane hypotheses scored per RANSAC")
         area_ratio: tuple[float, float] = Field(
-            (0.5, 1.6), description="accepted face area in px / the model's projected face area (dropout, tilt)"
+            (0.5, 1.6), description="(min, max) face area in px over the model's projected face area (dropout, tilt)"
         )
         approx_epsilon_px: float = Field(
-            1.5, gt=0, description="cv2.approxPolyDP tolerance on the hull: candidate corners"
+            1.5, gt=0, description="cv2.approxPolyDP tolerance on the hull that gives the candidate corners, px"
         )
         max_corner_residual_m: float = Field(
-            0.006, gt=0, description="largest RMS misfit of the model's corners to the candidates on the face plane"
+            0.006, gt=0, description="largest RMS misfit of the model's corners to the candidates on the face plane, m"
         )
         max_outline_error_px: float = Field(
-            3.0, gt=0, description="largest mean distance of the fitted model outline to the contour (and score scale)"
+            3.0,
+            gt=0,
+            description="largest mean distance of the fitted model outline to the contour, px (also the score scale)",
         )
         subpix_window_px: int = Field(
-            0, ge=0, description="cv2.cornerSubPix half window, px; 0 (default): off, as it measured worse (docstring)"
+            0, ge=0, description="cv2.cornerSubPix half window on the grey image, px (0: off)"
         )
-        max_subpix_shift_px: float = Field(1.0, ge=0, description="corners moved farther by cornerSubPix are restored")
+        max_subpix_shift_px: float = Field(
+            1.0, ge=0, description="corners moved farther than this by cornerSubPix are restored, px"
+        )
 
     requires = frozenset({"depth", "mesh", "keypoints"})
 
@@ -576,6 +533,8 @@ class ContourKeypointDetector(Detector):
     @staticmethod
     def contract_scene() -> Any:
         """The brake plate lying on a table 0.75 m under the camera (the default box scene has no keypoints)."""
+        from posekit.testing.scenes import default_plate_scene
+
         return default_plate_scene()
 
 
@@ -591,47 +550,3 @@ def _shift(offset: Any) -> np.ndarray:
     out = np.eye(3)
     out[:2, 2] = offset
     return out
-
-
-@functools.lru_cache(maxsize=1)
-def default_plate_scene() -> Any:
-    """:func:`plate_scene` with its defaults, built once (the contract tests of the paper-002 plugins share it)."""
-    return plate_scene()
-
-
-def plate_scene(*, width: int = 640, height: int = 480, cam_from_obj: np.ndarray | None = None, im_id: int = 0) -> Any:
-    """A :class:`posekit.testing.ContractScene`: the brake plate on a table 0.75 m under a camera looking down.
-
-    The RGB is flat-shaded (plate light, table dark), the depth exact; the scene's detection has the
-    exactly projected keypoints, and its poses are the ground truth.
-    """
-    from posekit.datasets.objects import brake_plate
-    from posekit.geometry.render import render_scene
-    from posekit.geometry.se3 import from_euler_xyz_deg, make_transform
-    from posekit.plugins.detectors.ground_truth import image_angle_rad, project_model_keypoints
-    from posekit.testing import ContractScene
-    from posekit.types import FrameId, GroundTruthInstance, PoseHypothesis
-
-    f = 0.6 * width  # the D435's 640×480 focal length, scaled with the width
-    intr = CameraIntrinsics(fx=f, fy=f, cx=(width - 1) / 2, cy=(height - 1) / 2, width=width, height=height)
-    model = brake_plate(1)
-    if cam_from_obj is None:
-        cam_from_obj = make_transform(from_euler_xyz_deg([172.0, 9.0, 25.0]), [0.02, -0.01, 0.742])
-    table = float((model.vertices @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3])[:, 2].max()) + 1e-4  # resting on it
-    quad_v = np.array([[-1, -1, table], [1, -1, table], [1, 1, table], [-1, 1, table]], dtype=float)
-    out = render_scene(intr, [(model, cam_from_obj)], background=[(quad_v, np.array([[0, 1, 2], [0, 2, 3]]))])
-    shade = np.clip(np.abs(out.normals[..., 2]), 0.2, 1.0)
-    color = np.where((out.instance == 0)[..., None], [190, 190, 195], [50, 52, 55])
-    rgb = (color * shade[..., None]).astype(np.uint8)
-    visible = out.instance == 0
-    ys, xs = np.nonzero(visible)
-    box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=float)
-    gt = GroundTruthInstance(
-        obj_id=1, cam_from_obj=cam_from_obj, bbox_visib_xyxy=box, mask_visib=visible, visib_fract=1.0
-    )
-    frame = Frame(rgb=rgb, depth=out.depth, intrinsics=intr, frame_id=FrameId(0, im_id), gt=(gt,))
-    keypoints = project_model_keypoints(model, cam_from_obj, intr)
-    angle = image_angle_rad(cam_from_obj, intr, model.center)
-    det = Detection(obj_id=1, score=0.9, bbox_xyxy=box, mask=visible, keypoints=keypoints, angle_rad=angle)
-    exact = PoseHypothesis(obj_id=1, cam_from_obj=cam_from_obj, score=0.9, detection=det)
-    return ContractScene(frame=frame, models={1: model}, detections=[det], hypotheses=[exact], poses=[exact])

@@ -1,35 +1,17 @@
-"""Keypoint detector that runs a YOLOv8-pose model exported to ONNX (paper 002, § 5.1).
+"""Keypoint detector that runs a YOLOv8-pose model exported to ONNX, through onnxruntime on the CPU (paper 002, § 5.1).
 
-Paper 002 detects the brake plate's five keypoints with YOLO-v8-pose (trained on 2000 labelled
-images). posekit ships no weights and fetches none; this adapter runs any model exported in the
-Ultralytics YOLOv8-pose layout through onnxruntime (CPU provider), so a model trained elsewhere
-(``yolo export model=best.pt format=onnx``) plugs into the paper-002 PnP pipelines:
-
-- input: (1, 3, S, S) float32 RGB in 0..1, the image letterboxed to S × S (scaled by
-  r = min(S / H, S / W) with ``cv2.resize`` (bilinear), centred, padded with grey 114);
-- output: (1, 4 + nc + 3·K, N): for each of N anchors the box centre x, y, width and height in
-  letterboxed pixels, nc class scores (already sigmoid), then x, y (letterboxed pixels) and
-  visibility (sigmoid) of each of the K keypoints.
-
-Decoding: best class and its score per anchor, ``conf_threshold``, per-class NMS
-(``cv2.dnn.NMSBoxesBatched`` at ``iou_threshold``), ``max_detections``, then boxes and keypoints
-back to the original image (minus the padding, divided by r; boxes clipped to the image,
-keypoints not, as a keypoint may lie outside the view). Class index c becomes obj_id
-``class_to_obj_id[c]`` (default: c + 1, BOP ids start at 1). K is read from the model's
-Ultralytics metadata (``kpt_shape``) when present, else from the output size and ``num_classes``.
-Keypoints with visibility below ``min_keypoint_visibility`` are NaN (the PnP estimator leaves
-them out); the visibilities are in ``Detection.extra``.
-
-The session is created on the first call and cached. A missing, unreadable or malformed model,
-or an output of another layout, raises :class:`ConfigError` naming the path.
+posekit ships no weights; any model in the Ultralytics YOLOv8-pose layout plugs in: input
+(1, 3, S, S) float32 RGB in 0..1, letterboxed on grey 114; output (1, 4 + nc + 3K, N), per anchor
+the box (cx, cy, w, h), nc class scores and (x, y, visibility) of K keypoints, in letterboxed px.
+Decoding: best class per anchor, score threshold, per-class NMS, then back to image px (keypoints
+below ``min_keypoint_visibility`` become NaN). A missing or malformed model, or an output of
+another layout, raises :class:`ConfigError` naming the path. Details: docs/methods/002.md,
+``detectors.onnx_keypoints``.
 """
 
 from __future__ import annotations
 
 import ast
-import atexit
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +23,7 @@ from posekit.errors import ConfigError, InputError
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame
 
-__all__ = ["OnnxKeypointDetector", "decode_yolo_pose", "letterbox", "write_toy_pose_model"]
+__all__ = ["OnnxKeypointDetector", "decode_yolo_pose", "letterbox"]
 
 _PAD_VALUE = 114  # Ultralytics' letterbox grey
 
@@ -244,112 +226,16 @@ class OnnxKeypointDetector(Detector):
     @staticmethod
     def contract_scene() -> Any:
         """The brake-plate scene; the toy model of :attr:`contract_params` finds the plate's box and keypoints."""
-        return _contract_assets()[0]
+        from posekit.testing.scenes import toy_pose_model_scene
+
+        return toy_pose_model_scene()[0]
 
     class _ContractParams:
         """A descriptor: the params of the contract test, building the toy model on first access."""
 
         def __get__(self, obj: Any, owner: Any) -> dict[str, Any]:
-            return {"model_path": str(_contract_assets()[1]), "input_size": 320, "conf_threshold": 0.5}
+            from posekit.testing.scenes import toy_pose_model_scene
+
+            return {"model_path": str(toy_pose_model_scene()[1]), "input_size": 320, "conf_threshold": 0.5}
 
     contract_params = _ContractParams()
-
-
-# --------------------------------------------------------------------------------------------
-# A toy model in the YOLOv8-pose layout (tests and the contract test)
-# --------------------------------------------------------------------------------------------
-
-
-def write_toy_pose_model(
-    path: str | Path,
-    *,
-    input_size: int,
-    boxes_cxcywh: np.ndarray,
-    class_ids: np.ndarray,
-    scores: np.ndarray,
-    keypoints: np.ndarray,
-    num_classes: int,
-    num_anchors: int = 64,
-    brightness_anchor: bool = True,
-) -> Path:
-    """Write a tiny ONNX graph with the YOLOv8-pose input and output layout and known detections.
-
-    The output is a constant (1, 4 + nc + 3K, N) holding the given M detections in anchors 0..M−1
-    (letterboxed px; the other anchors score 0), plus, when ``brightness_anchor``, one more anchor
-    (a box at the centre of the image) whose class-0 score is the mean of the input image: so the
-    output depends on the input, and a white image yields one more detection than a black one.
-
-    Args:
-        boxes_cxcywh: (M, 4) letterboxed px; class_ids: (M,); scores: (M,) in 0..1;
-        keypoints: (M, K, 3) letterboxed x, y and visibility.
-    """
-    import onnx
-    from onnx import TensorProto, helper, numpy_helper
-
-    boxes = np.asarray(boxes_cxcywh, dtype=np.float32).reshape(-1, 4)
-    kpts = np.asarray(keypoints, dtype=np.float32)
-    m, k = len(boxes), kpts.shape[1]
-    channels = 4 + num_classes + 3 * k
-    if num_anchors < m + 1:
-        raise InputError(f"num_anchors: {num_anchors} is too few for {m} detections")
-    const = np.zeros((1, channels, num_anchors), np.float32)
-    const[0, :4, :m] = boxes.T
-    const[0, 4 + np.asarray(class_ids, dtype=int), np.arange(m)] = np.asarray(scores, dtype=np.float32)
-    const[0, 4 + num_classes :, :m] = kpts.reshape(m, 3 * k).T
-    gain = np.zeros_like(const)
-    if brightness_anchor:
-        s = float(input_size)
-        const[0, :4, m] = [s / 2, s / 2, s / 4, s / 4]
-        const[0, 4 + num_classes :, m] = np.tile([s / 2, s / 2, 1.0], k)
-        gain[0, 4, m] = 1.0
-    nodes = [
-        helper.make_node("ReduceMean", ["images"], ["mean"], keepdims=0),
-        helper.make_node("Mul", ["gain", "mean"], ["scaled"]),
-        helper.make_node("Add", ["base", "scaled"], ["output0"]),
-    ]
-    graph = helper.make_graph(
-        nodes,
-        "toy_yolov8_pose",
-        [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, input_size, input_size])],
-        [helper.make_tensor_value_info("output0", TensorProto.FLOAT, [1, channels, num_anchors])],
-        initializer=[numpy_helper.from_array(const, "base"), numpy_helper.from_array(gain, "gain")],
-    )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="posekit-test")
-    model.ir_version = 8
-    helper.set_model_props(model, {"kpt_shape": f"[{k}, 3]", "names": str({i: f"c{i}" for i in range(num_classes)})})
-    onnx.checker.check_model(model)
-    out = Path(path)
-    onnx.save(model, str(out))
-    return out
-
-
-_CONTRACT: dict[str, Any] = {}
-
-
-def _contract_assets() -> tuple[Any, Path]:
-    """(scene, model path) of the contract test: the brake-plate scene and a toy model that finds its plate."""
-    if "scene" not in _CONTRACT:
-        from posekit.plugins.detectors.contour_keypoints import default_plate_scene
-
-        scene = default_plate_scene()
-        tmp = Path(tempfile.mkdtemp(prefix="posekit-onnx-contract-"))
-        atexit.register(shutil.rmtree, tmp, True)
-        size = 320
-        h, w = scene.frame.shape
-        r = min(size / h, size / w)
-        offset = np.array([(size - round(w * r)) // 2, (size - round(h * r)) // 2], dtype=float)
-        det = scene.detections[0]
-        x0, y0, x1, y1 = det.bbox_xyxy
-        box = np.array([(x0 + x1) / 2 * r + offset[0], (y0 + y1) / 2 * r + offset[1], (x1 - x0) * r, (y1 - y0) * r])
-        kpts = np.concatenate([det.keypoints * r + offset, np.ones((len(det.keypoints), 1))], axis=1)
-        path = write_toy_pose_model(
-            tmp / "toy_pose.onnx",
-            input_size=size,
-            boxes_cxcywh=box[None],
-            class_ids=np.array([0]),
-            scores=np.array([0.9]),
-            keypoints=kpts[None],
-            num_classes=1,
-        )
-        _CONTRACT.update(scene=scene, path=path)
-    return _CONTRACT["scene"], _CONTRACT["path"]

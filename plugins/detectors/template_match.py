@@ -1,53 +1,16 @@
 """Threshold, particle filter, equalisation and pattern matching: paper 002 §4.1 (NI Vision rebuilt with OpenCV).
 
-The paper finds p_x, p_y and r_z of the brake-pad plate with NI Vision in four steps:
+1. **16-bit threshold** (§4.1.1): the depth as Z16 (uint16 mm), kept from the sensor's range to
+   the support (extrinsics, else ``support_distance_m``) less ``min_height_mm``, or a fixed band.
+2. **Particle filter** (§4.1.2): components kept by width, height and area limits (the model's top
+   face at the particle's depth, or fixed) on a reduced image, then each re-thresholded at full
+   resolution, split at steep depth edges, its dropouts filled, kept to its top plane's slab.
+3. **Equalisation** (§4.1.3) of the 8-bit particle image.
+4. **Pattern matching** (§4.1.4): rotated, foreshortened templates (a reference image or a top view
+   rendered from the mesh) matched near the particle's moments angle and its flip, coarse to fine.
 
-1. **16-bit threshold** (§4.1.1). The D435's depth stream is a 16-bit image (Y16/U16, §3.2.7);
-   it is thresholded between a low and a high value that are set for "the alignment of the
-   system, camera position and distance adjustment". Here the frame's depth (float metres) is
-   converted to the D435's native Z16 format — uint16 millimetres — and a pixel is kept when
-   ``min_depth_mm ≤ depth ≤ support − min_height_mm``: nearer than the conveyor by at least
-   ``min_height_mm``. The support distance comes from the camera position: per pixel from the
-   extrinsics (the support is the base's z = 0 plane) when the frame has ``base_from_cam``, else
-   ``support_distance_m`` (750 mm in the paper, §3). A fixed band (the paper's NI values) can be
-   given instead with ``depth_band_mm``. The paper's example values (26,617–65,500) are in units
-   of its own intensity image and cannot be transferred.
-2. **Particle filter** (§4.1.2). Connected components (``cv2.connectedComponentsWithStats``)
-   are kept by width, height and area ("mass") limits. By default the limits follow from each
-   model's top-face size seen at the particle's depth (``area_range``, ``side_range``); fixed
-   pixel limits can be given. This runs on a ``work_downscale`` reduced image; each kept particle
-   is then re-thresholded at full resolution inside its box. Three steps that the paper does not
-   need on its flat line keep a particle to its plate (posekit's sloped plates rest on a support):
-   the threshold mask is split at depth edges steeper than ``max_slope_deg``
-   (:func:`steep_pixels`), enclosed specular dropouts of the metal plate are filled
-   (:func:`fill_missing`), and pixels outside the slab of the particle's fitted top plane are
-   dropped (:func:`plate_slab`).
-3. **Equalisation** (§4.1.3). The particle image — binary after the threshold, as the paper
-   notes — is converted to 8 bits and equalised (``cv2.equalizeHist``).
-4. **Pattern matching** (§4.1.4), rotation- and scale-tolerant, against a reference image of the
-   object: the model annotation ``reference_images`` or the ``references`` param (a top view with
-   the object's centre at the image centre and its +x axis to the right, taken with the frame's
-   camera at ``reference_distance_m``), else a top view **rendered from the mesh** with posekit's
-   renderer (supersampled silhouette) at the particle's distance, quantised in ``scale_step``
-   steps. For speed (DESIGN "Paper 002 speed") the particle's orientation is taken first from its
-   image moments; templates rotated near it and near it + 180° are matched on a
-   ``coarse_downscale`` reduced image, then the best is refined at ``fine_downscale`` with
-   ``fine_step_deg`` steps, and the peak is interpolated (parabola) in position and angle. The
-   match decides the 180° ambiguity of the moments (the plate is not symmetric). When the
-   particle is not elongated (``min_elongation``) the coarse stage sweeps the full circle. Rotated
-   templates are computed once per (model, distance level, resolution level, angle) and cached in
-   the instance.
-
-Output: one :class:`Detection` per matched particle with the best model: ``score`` = the
-normalised correlation (``TM_CCOEFF_NORMED``, clipped to [0, 1]), ``bbox_xyxy`` and ``mask`` of
-the particle, ``angle_rad`` = r_z, the angle of the object's projected +x axis in the image,
-``atan2(dv, du)`` with u right and v down (the convention of the ground-truth detector), and the
-matched centre ``extra["center_px"] = [u, v]``: the image of the object's centre (the centre of
-its silhouette template). For a model whose thinnest axis is not z, "+x" is the in-plane axis of
-:func:`posekit.plugins.estimators.analytic_inclination.planar_frame`.
-
-Limits: plates must lie face up (a mirrored, upside-down plate is not matched) and particles that
-touch each other fail the size filter.
+A Detection per matched particle carries ``angle_rad`` = r_z (see :mod:`posekit.geometry.keypoints`)
+and ``extra["center_px"]``, the image of the object's centre. Rationale: docs/methods/002.md.
 """
 
 from __future__ import annotations
@@ -62,11 +25,8 @@ import numpy as np
 from pydantic import Field
 
 from posekit.errors import ConfigError, InputError
-from posekit.plugins.estimators.analytic_inclination import (
-    CAM_FROM_LOOKING_DOWN,
-    image_angle_of_axis,
-    planar_frame,
-)
+from posekit.geometry.keypoints import CAM_FROM_LOOKING_DOWN
+from posekit.geometry.planes import fit_inverse_depth_plane, planar_frame
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import CameraIntrinsics, Detection, Frame, ObjectModel
 
@@ -77,7 +37,6 @@ __all__ = [
     "fill_missing",
     "filter_particles",
     "image_moments",
-    "plate_contract_scene",
     "plate_slab",
     "render_top_view",
     "steep_pixels",
@@ -85,10 +44,6 @@ __all__ = [
     "warp_template",
 ]
 
-
-# --------------------------------------------------------------------------------------------
-# Pure image functions
-# --------------------------------------------------------------------------------------------
 
 _KERNEL3 = np.ones((3, 3), np.uint8)
 
@@ -148,12 +103,11 @@ def plate_slab(
 ) -> np.ndarray:
     """(h, w) uint8 255 where a pixel of ``mask`` lies in the slab of the particle's top plane.
 
-    The top plane is fitted robustly to the particle's depth as ``1/z = q · ray`` (a plane
-    ``n · x = d`` has ``q = n / d``; linear least squares, outliers beyond ``max(3·1.4826·MAD,
-    min_tolerance)`` dropped); the slab runs from that tolerance above the plane to the plate's
-    thickness below it. It keeps the top face and the plate's own walls and drops what the threshold
-    joined to them: the walls of a support under a sloped plate, a neighbour. Pixels without depth
-    are kept.
+    The top plane is fitted robustly to every other pixel's depth
+    (:func:`posekit.geometry.planes.fit_inverse_depth_plane`); the slab runs from the fit's
+    tolerance above the plane to the plate's thickness below it. It keeps the top face and the
+    plate's own walls and drops what the threshold joined to them: the walls of a support under a
+    sloped plate, a neighbour. Pixels without depth are kept.
 
     Args:
         depth_m: (h, w) depth of the region, metres.
@@ -168,21 +122,10 @@ def plate_slab(
         return mask.copy()
     z = depth_m[::2, ::2][rr, cc].astype(np.float64)
     P = np.stack([x[::2][cc].astype(np.float64), y[::2][rr].astype(np.float64), np.ones(len(rr))])  # (3, N)
-    inv = 1.0 / z
-    w = np.ones(len(rr))
-    q = np.zeros(3)
-    tol = min_tolerance_m
-    for _ in range(iterations):
-        if w.sum() < 3:
-            return mask.copy()
-        try:
-            q = np.linalg.solve((P * w) @ P.T, (P * w) @ inv)
-        except np.linalg.LinAlgError:
-            return mask.copy()
-        below = (z * (q @ P) - 1.0) / np.linalg.norm(q)  # distance behind the plane, metres
-        spread = float(np.median(np.abs(below[w > 0])))  # the MAD of least-squares residuals (median ≈ 0)
-        tol = max(3.0 * 1.4826 * spread, min_tolerance_m)
-        w = (np.abs(below) <= tol).astype(np.float64)
+    fit = fit_inverse_depth_plane(P, z, iterations=iterations, min_tolerance_m=min_tolerance_m)
+    if fit is None:
+        return mask.copy()
+    q, tol = fit
     scale = float(np.linalg.norm(q))
     qn = (q / scale).astype(np.float32)
     below_all = depth_m * (qn[0] * x[None, :] + (qn[1] * y + qn[2])[:, None]) - np.float32(1.0 / scale)
@@ -370,26 +313,20 @@ def _wrap(angle: float) -> float:
     return float((angle + math.pi) % (2.0 * math.pi) - math.pi)
 
 
-# --------------------------------------------------------------------------------------------
-# The stage
-# --------------------------------------------------------------------------------------------
-
-
 class TemplateMatchDetector(Detector):
     """16-bit depth threshold → particle filter → equalisation → coarse-to-fine rotated template matching."""
 
     class Params(StageParams):
         depth_band_mm: tuple[float, float] | None = Field(
             None,
-            description="fixed (low, high) 16-bit threshold on Z16 depth in mm (the paper's NI threshold); "
-            "None: min_depth_mm to the support minus min_height_mm",
+            description="fixed (low, high) Z16 depth threshold, mm (the NI threshold, §4.1.1); None: from the support",
         )
-        min_depth_mm: float = Field(280.0, ge=0, description="lowest depth kept: the D435's minimum range (~0.28 m)")
+        min_depth_mm: float = Field(280.0, ge=0, description="lowest depth kept, mm: the D435's minimum range")
         min_height_mm: float = Field(
-            4.0, ge=0, description="kept pixels are this much nearer than the support: half the 8 mm plate (§6)"
+            4.0, ge=0, description="kept pixels are this much nearer than the support, mm: half the 8 mm plate (§6)"
         )
         support_distance_m: float = Field(
-            0.75, gt=0, description="camera-to-line distance without extrinsics (paper §3: 750 mm)"
+            0.75, gt=0, description="camera-to-line distance without extrinsics, m (paper §3: 750 mm)"
         )
         work_downscale: int = Field(4, ge=1, le=16, description="reduction of the image for threshold and particles")
         area_range: tuple[float, float] = Field(
@@ -397,34 +334,33 @@ class TemplateMatchDetector(Detector):
         )
         side_range: tuple[float, float] = Field(
             (0.4, 1.25),
-            description="particle box limits: min side ≥ lo × the model's in-plane width, max side ≤ hi × its "
-            "in-plane diagonal (seen at the particle's depth)",
+            description="particle box limits: short side ≥ lo × top-face width, long side ≤ hi × its diagonal",
         )
-        width_px: tuple[float, float] | None = Field(None, description="fixed particle width limits, full-res px")
-        height_px: tuple[float, float] | None = Field(None, description="fixed particle height limits, full-res px")
-        area_px: tuple[float, float] | None = Field(None, description="fixed particle area limits, full-res px")
+        width_px: tuple[float, float] | None = Field(None, description="fixed particle width limits, px (§4.1.2)")
+        height_px: tuple[float, float] | None = Field(None, description="fixed particle height limits, px (§4.1.2)")
+        area_px: tuple[float, float] | None = Field(None, description="fixed particle area limits, px² (§4.1.2)")
         references: dict[int, str] = Field(
             default_factory=dict, description="obj_id → reference image path (overrides the model's reference_images)"
         )
         reference_distance_m: float = Field(
-            0.742, gt=0, description="distance of a reference image's top face: the plate on the line 750 mm away"
+            0.742, gt=0, description="distance of a reference image's top face, m: the plate on the line 750 mm away"
         )
         render_distance_m: float = Field(
-            0.742, gt=0, description="base distance of rendered references; scales are relative to it"
+            0.742, gt=0, description="base distance of rendered references, m; scale levels are relative to it"
         )
-        supersample: int = Field(4, ge=1, le=8, description="supersampling of rendered references")
+        supersample: int = Field(4, ge=1, le=8, description="supersampling factor of rendered references")
         scale_step: float = Field(0.015, gt=0, le=0.2, description="relative step of the distance (scale) levels")
-        coarse_downscale: int = Field(4, ge=1, le=16, description="reduction of the coarse matching stage")
-        coarse_step_deg: float = Field(3.0, gt=0, le=30, description="angle step of the coarse templates")
+        coarse_downscale: int = Field(4, ge=1, le=16, description="image reduction of the coarse matching stage")
+        coarse_step_deg: float = Field(3.0, gt=0, le=30, description="angle step of the coarse templates, degrees")
         coarse_window_deg: float = Field(
-            0.0, ge=0, le=90, description="coarse search ± around the moments angle (0: the angle and its flip only)"
+            0.0, ge=0, le=90, description="coarse search ± around the moments angle, degrees (0: it and its flip only)"
         )
-        fine_downscale: int = Field(2, ge=1, le=8, description="reduction of the fine stage (1: full resolution)")
-        fine_step_deg: float = Field(1.0, gt=0, le=10, description="angle step of the fine templates")
+        fine_downscale: int = Field(2, ge=1, le=8, description="image reduction of the fine stage (1: full resolution)")
+        fine_step_deg: float = Field(1.0, gt=0, le=10, description="angle step of the fine templates, degrees")
         blur_sigma_px: float = Field(
             1.0,
             ge=0,
-            description="Gaussian blur of image and templates at each level: a smooth score peak to interpolate",
+            description="Gaussian blur of image and templates at each level, px: a smooth peak to interpolate",
         )
         squeeze_step: float = Field(
             0.03, gt=0, le=0.5, description="step of the per-axis foreshortening of the templates (tilted plates)"
@@ -434,17 +370,16 @@ class TemplateMatchDetector(Detector):
             65.0,
             gt=0,
             lt=90,
-            description="depth surfaces steeper than this are edges that split particles (the plates never stand "
-            "near ±90°, §6.3)",
+            description="depth slopes steeper than this split particles, degrees (plates stay below, §6.3)",
         )
         slab_filter: bool = Field(
             True, description="keep particle pixels in the slab of its fitted top plane (drops supports, neighbours)"
         )
-        slab_min_tolerance_mm: float = Field(1.0, ge=0, description="smallest depth tolerance of the slab test")
+        slab_min_tolerance_mm: float = Field(1.0, ge=0, description="smallest depth tolerance of the slab test, mm")
         min_elongation: float = Field(
             1.3, ge=1, description="particles less elongated than this get a full-circle coarse sweep"
         )
-        min_score: float = Field(0.5, ge=-1, le=1, description="lowest match score kept (NI's minimum score)")
+        min_score: float = Field(0.5, ge=-1, le=1, description="lowest match score kept (NI's minimum score, §4.1.4)")
         max_detections: int = Field(32, ge=1, description="at most this many particles are matched")
 
     requires = frozenset({"depth", "mesh"})
@@ -467,6 +402,9 @@ class TemplateMatchDetector(Detector):
 
     @staticmethod
     def contract_scene() -> Any:
+        """The brake plate sloped on a line 0.75 m under the camera, with extrinsics."""
+        from posekit.testing.scenes import plate_contract_scene
+
         return plate_contract_scene()
 
     # -- templates ----------------------------------------------------------------------------
@@ -736,24 +674,50 @@ class TemplateMatchDetector(Detector):
         centroid, axis_angle, l1, l2 = moments
         scale_idx = round(math.log(p.render_distance_m / z) / math.log1p(p.scale_step))
         offset, t_axis, t1, t2 = self._full_moments(model, intr, scale_idx)
-        elongation = math.sqrt(l1 / max(l2, 1e-12))
-        # foreshortening along the template's axes, from the second moments (a tilted plate is
-        # squeezed by cos(tilt) across its tilt axis)
+        elongated = not math.sqrt(l1 / max(l2, 1e-12)) < p.min_elongation
+        squeeze = self._squeeze_levels(l1, l2, t1, t2, elongated)
+
+        def template(level: int, step_deg: float, k: int) -> Template:
+            return self._template(model, intr, level, scale_idx, squeeze, step_deg, k)
+
+        # the object's +x axis: the particle's major axis turned back by the template's own
+        k_best, center_full = self._coarse_search(template, grey, centroid, offset, axis_angle - t_axis, elongated)
+        return self._fine_search(template, grey, k_best, center_full)
+
+    def _squeeze_levels(self, l1: float, l2: float, t1: float, t2: float, elongated: bool) -> tuple[int, int]:
+        """Foreshortening levels along the template's axes from the particle's (``l1``, ``l2``) and the
+        template's (``t1``, ``t2``) second moments: a tilted plate is squeezed by cos(tilt) across its tilt axis."""
+        p = self.params
         top = round(p.max_squeeze / p.squeeze_step)
-        if elongation < p.min_elongation:
+        if not elongated:
             iso = (l1 * l2 / max(t1 * t2, 1e-12)) ** 0.25
             squeeze = (round((1 - min(iso, 1.0)) / p.squeeze_step),) * 2
         else:
             sx, sy = math.sqrt(l1 / max(t1, 1e-12)), math.sqrt(l2 / max(t2, 1e-12))
             squeeze = (round((1 - min(sx, 1.0)) / p.squeeze_step), round((1 - min(sy, 1.0)) / p.squeeze_step))
-        squeeze = (min(squeeze[0], top), min(squeeze[1], top))
-        # the object's +x axis: the particle's major axis turned back by the template's own
-        base_angle = axis_angle - t_axis
-        lc, lf = p.coarse_downscale, p.fine_downscale
+        return (min(squeeze[0], top), min(squeeze[1], top))
+
+    def _coarse_search(
+        self,
+        template: Any,
+        grey: np.ndarray,
+        centroid: np.ndarray,
+        offset: np.ndarray,
+        base_angle: float,
+        elongated: bool,
+    ) -> tuple[int, np.ndarray]:
+        """Coarse stage: the best angle index (of ``coarse_step_deg``) and its centre in full-res px.
+
+        Only angles near ``base_angle`` and its flip are tried for an elongated particle, the full
+        circle otherwise; each template's centre is guessed from the particle's ``centroid`` and
+        the template's centroid ``offset`` rotated with it.
+        """
+        p = self.params
+        lc = p.coarse_downscale
         coarse = _blur(_downscale(grey, lc), p.blur_sigma_px)
         step = p.coarse_step_deg
         n_steps = round(360.0 / step)
-        if elongation < p.min_elongation:
+        if not elongated:
             ks = np.arange(n_steps)
         else:
             k0 = round(math.degrees(base_angle) / step)
@@ -768,30 +732,34 @@ class TemplateMatchDetector(Detector):
             c, s = math.cos(theta), math.sin(theta)
             guess_full = centroid - np.array([c * offset[0] - s * offset[1], s * offset[0] + c * offset[1]])
             guess = (guess_full - 0.5 * (lc - 1)) / lc
-            tmpl = self._template(model, intr, lc, scale_idx, squeeze, step, kk)
-            score, center = _match(coarse, tmpl, guess, radius_c)
+            score, center = _match(coarse, template(lc, step, kk), guess, radius_c)
             if best_c is None or score > best_c[0]:
                 best_c = (score, kk, center * lc + 0.5 * (lc - 1))
         assert best_c is not None
-        _, k_best, center_full = best_c
+        return best_c[1], best_c[2]
+
+    def _fine_search(
+        self, template: Any, grey: np.ndarray, k_coarse: int, center_full: np.ndarray
+    ) -> tuple[float, float, np.ndarray]:
+        """Fine stage around the coarse angle: (score, angle with the peak interpolated, centre in full-res px)."""
+        p = self.params
+        lc, lf = p.coarse_downscale, p.fine_downscale
         fine = _blur(_downscale(grey, lf), p.blur_sigma_px)
         fstep = p.fine_step_deg
         n_fine = 1
-        kf0 = round(k_best * step / fstep)
+        kf0 = round(k_coarse * p.coarse_step_deg / fstep)
         scores: dict[int, tuple[float, np.ndarray]] = {}
         radius_f = math.ceil(lc / lf) + 1
         guess = (center_full - 0.5 * (lf - 1)) / lf
         for kf in range(kf0 - n_fine, kf0 + n_fine + 1):
-            tmpl = self._template(model, intr, lf, scale_idx, squeeze, fstep, kf)
-            scores[kf] = _match(fine, tmpl, guess, radius_f)
+            scores[kf] = _match(fine, template(lf, fstep, kf), guess, radius_f)
         # move on while the best is at the edge of the window (at most a few steps)
         for _ in range(4):
             kb = max(scores, key=lambda k: scores[k][0])
             nxt = kb - 1 if kb == min(scores) else kb + 1 if kb == max(scores) else None
             if nxt is None:
                 break
-            tmpl = self._template(model, intr, lf, scale_idx, squeeze, fstep, nxt)
-            scores[nxt] = _match(fine, tmpl, scores[kb][1], 1)
+            scores[nxt] = _match(fine, template(lf, fstep, nxt), scores[kb][1], 1)
         kb = max(scores, key=lambda k: scores[k][0])
         score, center = scores[kb]
         dk = 0.0
@@ -814,52 +782,3 @@ def _downscale(image: np.ndarray, factor: int) -> np.ndarray:
         return image
     h, w = image.shape[0] // factor, image.shape[1] // factor
     return cv2.resize(image[: h * factor, : w * factor], (w, h), interpolation=cv2.INTER_AREA)
-
-
-# --------------------------------------------------------------------------------------------
-# A small brake-plate scene for the contract tests of the paper-002 stages
-# --------------------------------------------------------------------------------------------
-
-
-def plate_contract_scene(*, width: int = 320, height: int = 240, im_id: int = 0) -> Any:
-    """A :class:`~posekit.testing.ContractScene` of the brake plate on a line, camera 0.75 m above.
-
-    The plate has Table 2's "positive slope" angles; the detection carries the exact centre and
-    angle (as the template matcher outputs them), the pose is the ground truth.
-    """
-    from posekit.datasets.objects import get_object
-    from posekit.geometry import se3
-    from posekit.geometry.render import render_scene
-    from posekit.testing import ContractScene
-    from posekit.types import FrameId, GroundTruthInstance, PoseHypothesis
-
-    model = get_object("brake_plate", 1)
-    intr = CameraIntrinsics(fx=300.0, fy=300.0, cx=(width - 1) / 2, cy=(height - 1) / 2, width=width, height=height)
-    base_from_cam = np.eye(4)
-    base_from_cam[:3, :3] = CAM_FROM_LOOKING_DOWN
-    base_from_cam[:3, 3] = [0.0, 0.0, 0.75]
-    base_from_obj = np.eye(4)
-    base_from_obj[:3, :3] = se3.from_euler_xyz_deg([2.0, 43.0, 12.0])
-    lowest = float((model.vertices @ base_from_obj[:3, :3].T)[:, 2].min())
-    base_from_obj[:3, 3] = [0.02, -0.01, -lowest]
-    cam_from_obj = se3.invert(base_from_cam) @ base_from_obj
-    table = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=float)
-    table_cam = se3.transform_points(se3.invert(base_from_cam), table)
-    out = render_scene(intr, [(model, cam_from_obj)], background=[(table_cam, np.array([[0, 1, 2], [0, 2, 3]]))])
-    visible = out.instance == 0
-    ys, xs = np.nonzero(visible)
-    box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=float)
-    shade = np.clip(np.abs(out.normals[..., 2]), 0.2, 1.0)
-    grey = (np.where(visible, 110.0, 170.0) * shade).astype(np.uint8)
-    rgb = np.repeat(grey[..., None], 3, axis=2)
-    gt = GroundTruthInstance(obj_id=1, cam_from_obj=cam_from_obj, bbox_visib_xyxy=box, mask_visib=visible,
-                             visib_fract=1.0)  # fmt: skip
-    frame = Frame(rgb=rgb, depth=out.depth, intrinsics=intr, base_from_cam=base_from_cam,
-                  frame_id=FrameId(0, im_id), gt=(gt,))  # fmt: skip
-    centre = cam_from_obj[:3, :3] @ model.center + cam_from_obj[:3, 3]
-    center_px = [intr.fx * centre[0] / centre[2] + intr.cx, intr.fy * centre[1] / centre[2] + intr.cy]
-    angle = image_angle_of_axis(cam_from_obj, np.array([1.0, 0.0, 0.0]), model.center, intr)
-    det = Detection(obj_id=1, score=0.9, bbox_xyxy=box, mask=visible, angle_rad=angle,
-                    extra={"center_px": center_px})  # fmt: skip
-    pose = PoseHypothesis(obj_id=1, cam_from_obj=cam_from_obj, score=0.9, detection=det)
-    return ContractScene(frame=frame, models={1: model}, detections=[det], hypotheses=[pose], poses=[pose])

@@ -1,200 +1,40 @@
 """Analytic 6-DoF pose of a planar part from depth: paper 002 §4.2–4.3 (angle-of-inclination method).
 
-The paper finds the six pose values of the brake-pad plate one by one:
-
-- p_x, p_y (§4.1): the centre of the pattern-matched object, converted with the camera
-  calibration — here the matched centre pixel (``detection.extra["center_px"]``) and the
-  intrinsics;
-- p_z (§4.2): the depth "intensity" at that centre point, converted to a distance;
-- r_z (§4.1): the in-plane angle of the pattern match (``detection.angle_rad``);
-- r_y and r_x (§4.3): the angle of inclination ϕ = tan⁻¹(ΔZ/ΔX) of the object's line along its
-  X axis and ϕ = tan⁻¹(ΔZ/ΔY) along its Y axis, the start and end of each line being found by
-  edge detection.
-
-How each step is computed here:
-
-1. **Samples.** The detection's particle mask is eroded by ``edge_margin_px`` (the edge detection
-   of §4.3: samples stay away from the outline, the holes and the visible side walls) and every
-   ``sample_stride_px``-th pixel with depth is back-projected to the camera frame, then rotated
-   into the reference frame (below).
-2. **Inclination lines.** The height Z of the samples is fitted by least squares as
-   ``Z = c + a·X + b·Y`` — the two inclination lines along X and Y solved jointly over every
-   sample instead of one line each — with samples whose residual exceeds ``max(k·σ_MAD,
-   min_residual_m)`` dropped and the fit repeated (``fit_iterations``). Rotated into the axes of
-   the object (given by r_z) the gradient gives the slopes along the object's X and Y:
-   ``s_X = ΔZ/ΔX`` and ``s_Y = ΔZ/ΔY``, and the paper's inclination angles ``atan(s_X)``,
-   ``atan(s_Y)`` (reported in the diagnostics).
-3. **Euler angles.** The paper reports (r_x, r_y, r_z) as roll, pitch, yaw; posekit's scenario
-   builds the plate's rotation as ``se3.from_euler_xyz_deg([r_x, r_y, r_z])`` = Rz·Ry·Rx
-   (extrinsic x, then y, then z). With that order the object's X axis is
-   ``(cos r_y cos r_z, cos r_y sin r_z, −sin r_y)``, so ``r_y = −atan(s_X)`` exactly, and the
-   object's Y axis lies in the plane when ``r_x = atan(s_Y · cos r_y)``. The paper's
-   ``r_x = atan(ΔZ/ΔY)`` is the small-r_y case of that formula; the factor ``cos r_y`` matters for
-   its sloped poses (Table 2: r_y = ±45°, where the uncorrected formula is off by about 1° in r_x).
-4. **Reference frame.** The angles are relative to the robot base when the frame has
-   ``base_from_cam`` (only its rotation is used), else to "the camera looking down": X = image
-   right, Y = image up, Z = towards the camera (``ref_from_cam = diag(1, −1, −1)``), the set-up
-   of the paper (camera 750 mm above the line, §3).
-5. **r_z.** ``detection.angle_rad`` is the angle of the object's projected +x axis in the image,
-   ``atan2(dv, du)`` (u right, v down). The image direction through the centre pixel is
-   back-projected onto the object's mid-plane, which gives the 3-D X axis and its yaw in the
-   reference frame (exact under perspective). Without an angle the particle's principal axis
-   (image moments, corrected by the model's own in-plane principal axis) is used, which leaves a
-   180° ambiguity; the diagnostics say so (``angle_source``).
-6. **Position.** The matched centre sees the object's centre: a silhouette (and a silhouette
-   template) is centred on the projection of the solid's mid-plane, not of its top face. Its
-   viewing ray is intersected with the fitted top plane moved half the thickness down along the
-   plate normal — "p_z is the surface point, shifted to the object's centre". The paper's p_z,
-   the median depth over a small window at the centre, is kept in the diagnostics
-   (``depth_center_m``) and used when the plane fit fails.
-7. **Refinement on the plane** (``refine_on_plane``, on by default; not in the paper). A
-   silhouette matched by a flat top-view template is biased under perspective: the near end of a
-   plate sloped by 45° looks bigger, which moves the matched centre by 3–6 mm and r_z by 1–3° in
-   posekit's synthetic Table 2 frames. The pixels of the mask (grown by ``rim_px``) that lie on
-   the fitted top plane, and those without depth (dropouts), are placed where their rays meet the
-   plane; the area-weighted centroid and principal axis of that top face (weights z³, the
-   pixel's footprint on the plane) against the model's own top-face centroid and principal axis
-   (:func:`planar_frame`) give the centre and r_z free of perspective. The matched values decide
-   the 180° ambiguity and bound the corrections (``max_center_refine_m``,
-   ``max_yaw_refine_deg``); without ``center_px`` (an oracle detection) this centroid is the
-   centre, and without a plane fit the mask centroid, else the box centre. With
-   ``refine_on_plane: false`` the paper's values are used as matched.
-
-The method works for any planar or near-planar model: its thinnest bounding-box axis is the
-plate normal (the direction of the model's ``up_axis`` annotation when it is that axis, else +),
-and the next axis in cyclic order (x → y → z → x) is its in-plane X axis (for the brake plate:
-normal +z, X = +x). ``cam_from_obj`` is the model-frame pose.
+The six pose values one by one: p_x, p_y from the matched centre pixel (``extra["center_px"]``,
+§4.1), p_z from depth at it (§4.2), r_z from the match (``angle_rad``), and r_y, r_x from the
+inclination of the top face along the object's X and Y (§4.3), fitted as one robust plane
+``Z = c + a·X + b·Y`` (:func:`posekit.geometry.planes.fit_height_plane`) in the reference frame
+(the robot base, else the camera looking down). With the Rz·Ry·Rx order, ``r_y = −atan(s_X)`` and
+``r_x = atan(s_Y · cos r_y)``. The centre and r_z are optionally refined by the top face's
+perspective-free moments on the fitted plane. Derivations: docs/methods/002.md,
+``estimators.analytic_inclination``.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-import weakref
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
 from pydantic import Field
 
 from posekit.geometry.camera import pixel_rays
+from posekit.geometry.keypoints import CAM_FROM_LOOKING_DOWN
+from posekit.geometry.planes import HeightPlane, PlanarFrame, fit_height_plane, planar_frame
 from posekit.stages import Estimator, Models, StageParams
 from posekit.types import CameraIntrinsics, Detection, Frame, ObjectModel, PoseDiagnostics, PoseHypothesis
 
 __all__ = [
-    "CAM_FROM_LOOKING_DOWN",
     "AnalyticInclinationEstimator",
-    "InclinationFit",
-    "PlanarFrame",
     "euler_from_slopes",
-    "fit_inclination",
-    "image_angle_of_axis",
     "pixel_ray",
-    "planar_frame",
     "ref_from_cam_rotation",
     "rotation_xyz",
     "surface_moments",
 ]
-
-#: ``cam_from_ref`` rotation of a camera looking straight down: ref X = image right, ref Y = image
-#: up, ref Z = towards the camera (its own inverse).
-CAM_FROM_LOOKING_DOWN = np.diag([1.0, -1.0, -1.0])
-
-
-# --------------------------------------------------------------------------------------------
-# The planar frame of a model
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class PlanarFrame:
-    """How a (near-)planar model lies in its own frame.
-
-    Attributes:
-        canon_from_obj: (3, 3) rotation whose rows are the plate's in-plane X, in-plane Y and
-            normal (towards the top face) in model coordinates.
-        half_thickness_m: half the extent along the normal.
-        center_obj: (3,) the model's bounding-box centre, metres.
-        top_centroid_xy: (2,) area centroid of the top face in the canonical in-plane axes,
-            relative to ``center_obj`` (where a silhouette's centroid falls), metres.
-        principal_angle_rad: angle of the top face's major axis from the in-plane X axis,
-            counter-clockwise seen from above.
-        top_area_m2: area of the top face (of its outline when the faces are not flat).
-        elongation: √(λ₁/λ₂) of the top face's second moments (1 for a disc or a square).
-    """
-
-    canon_from_obj: np.ndarray
-    half_thickness_m: float
-    center_obj: np.ndarray
-    top_centroid_xy: np.ndarray
-    principal_angle_rad: float
-    top_area_m2: float
-    elongation: float = 1.0
-
-    @property
-    def normal_obj(self) -> np.ndarray:
-        """(3,) the plate normal (towards the top face) in the model frame."""
-        return self.canon_from_obj[2]
-
-    @property
-    def top_center_obj(self) -> np.ndarray:
-        """(3,) the centre of the top face, model frame."""
-        return self.center_obj + self.half_thickness_m * self.normal_obj
-
-
-_PLANAR_CACHE: weakref.WeakKeyDictionary[ObjectModel, PlanarFrame] = weakref.WeakKeyDictionary()
-
-
-def planar_frame(model: ObjectModel) -> PlanarFrame:
-    """The :class:`PlanarFrame` of ``model``: its thinnest box axis is the normal (cached per model)."""
-    cached = _PLANAR_CACHE.get(model)
-    if cached is not None:
-        return cached
-    thin = int(np.argmin(model.bbox_size))
-    sign = 1.0
-    up = model.annotations.get("up_axis")
-    if up is not None:
-        up_arr = np.asarray(up, dtype=np.float64).reshape(-1)
-        if up_arr.shape == (3,) and abs(up_arr[thin]) > 0.9 * np.linalg.norm(up_arr):
-            sign = float(np.sign(up_arr[thin]))
-    normal = sign * np.eye(3)[thin]
-    x_axis = np.eye(3)[(thin + 1) % 3]
-    canon_from_obj = np.stack([x_axis, np.cross(normal, x_axis), normal])
-    tris = model.vertices[model.faces] - model.center  # (M, 3, 3)
-    canon = tris @ canon_from_obj.T
-    cross = np.cross(canon[:, 1] - canon[:, 0], canon[:, 2] - canon[:, 0])
-    area2 = np.linalg.norm(cross, axis=1)
-    top = cross[:, 2] > 0.99 * np.maximum(area2, 1e-300)  # faces facing the top
-    if not top.any():  # no flat top: the upward-facing faces, projected
-        top = cross[:, 2] > 0
-    proj_area = 0.5 * cross[top, 2]  # (T,) projected areas (equal to the areas of flat faces)
-    centroids = canon[top].mean(axis=1)[:, :2]  # (T, 2)
-    total = float(proj_area.sum())
-    centroid = (proj_area[:, None] * centroids).sum(axis=0) / total if total > 0 else np.zeros(2)
-    # second moments of the triangles (exact for triangles), about the centroid
-    pts = canon[top][:, :, :2] - centroid  # (T, 3, 2)
-    s = pts.sum(axis=1)
-    second = (np.einsum("tki,tkj->tij", pts, pts) + np.einsum("ti,tj->tij", s, s)) / 12.0
-    cov = (proj_area[:, None, None] * second).sum(axis=0)
-    principal = 0.5 * math.atan2(2.0 * cov[0, 1], cov[0, 0] - cov[1, 1])
-    eig = np.linalg.eigvalsh(cov)
-    result = PlanarFrame(
-        canon_from_obj=canon_from_obj,
-        half_thickness_m=0.5 * float(model.bbox_size[thin]),
-        center_obj=np.asarray(model.center, dtype=np.float64),
-        top_centroid_xy=np.asarray(centroid, dtype=np.float64),
-        principal_angle_rad=float(principal),
-        top_area_m2=total,
-        elongation=float(math.sqrt(eig[1] / eig[0])) if eig[0] > 0 else math.inf,
-    )
-    _PLANAR_CACHE[model] = result
-    return result
-
-
-# --------------------------------------------------------------------------------------------
-# Pure geometry
-# --------------------------------------------------------------------------------------------
 
 
 def ref_from_cam_rotation(base_from_cam: np.ndarray | None) -> np.ndarray:
@@ -219,21 +59,6 @@ def pixel_ray(uv: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
     else:
         xy = cv2.undistortPoints(pts.reshape(-1, 1, 2), intrinsics.K, np.asarray(intrinsics.distortion)).reshape(-1, 2)
     return np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
-
-
-def image_angle_of_axis(
-    cam_from_obj: np.ndarray, axis_obj: np.ndarray, point_obj: np.ndarray, intrinsics: CameraIntrinsics
-) -> float:
-    """``atan2(dv, du)`` of the projected 3-D line through ``point_obj`` along ``axis_obj`` (radians).
-
-    A line projects to an image line, so the direction does not depend on the point on it; this
-    is the convention of ``Detection.angle_rad`` for the object's +x axis.
-    """
-    a = cam_from_obj[:3, :3] @ point_obj + cam_from_obj[:3, 3]
-    b = a + 1e-3 * (cam_from_obj[:3, :3] @ axis_obj)
-    uv = np.array([[a[0] / a[2], a[1] / a[2]], [b[0] / b[2], b[1] / b[2]]]) * [intrinsics.fx, intrinsics.fy]
-    d = uv[1] - uv[0]
-    return float(math.atan2(d[1], d[0]))
 
 
 def rotation_xyz(angles_rad: np.ndarray) -> np.ndarray:
@@ -266,79 +91,6 @@ def euler_from_slopes(slope_x: float, slope_y: float, yaw_rad: float) -> np.ndar
     return np.array([r_x, r_y, yaw_rad])
 
 
-@dataclass(frozen=True)
-class InclinationFit:
-    """The top plane ``Z = c + a·X + b·Y`` in the reference frame (ref origin = camera centre).
-
-    Attributes:
-        gradient: (2,) (a, b), the height change per metre along ref X and Y.
-        offset_m: c.
-        rms_m: RMS residual of the inliers.
-        inliers: number of samples kept.
-        samples: number of samples fitted.
-        iterations: fits run.
-    """
-
-    gradient: np.ndarray
-    offset_m: float
-    rms_m: float
-    inliers: int
-    samples: int
-    iterations: int
-
-    def normal_ref(self) -> np.ndarray:
-        """(3,) unit upward normal of the plane in the reference frame."""
-        n = np.array([-self.gradient[0], -self.gradient[1], 1.0])
-        return n / np.linalg.norm(n)
-
-
-def fit_inclination(
-    points_ref: np.ndarray, *, iterations: int = 6, k_sigma: float = 3.0, min_residual_m: float = 5e-4
-) -> InclinationFit | None:
-    """Robust least-squares fit of the height ``Z = c + a·X + b·Y`` to ``points_ref: (N, 3)``.
-
-    After each fit, samples whose residual exceeds ``max(k_sigma · 1.4826 · MAD, min_residual_m)``
-    are dropped (MAD: the median absolute residual of the samples kept). Returns None with fewer
-    than 3 samples or a degenerate layout.
-    """
-    pts = np.asarray(points_ref, dtype=np.float64)
-    n = len(pts)
-    if n < 3:
-        return None
-    design = np.column_stack([pts[:, 0], pts[:, 1], np.ones(n)])
-    keep = np.ones(n, dtype=bool)
-    coef = np.zeros(3)
-    done = 0
-    for _ in range(max(1, iterations)):
-        done += 1
-        if keep.sum() < 3:
-            return None
-        A = design[keep]
-        try:
-            coef = np.linalg.solve(A.T @ A, A.T @ pts[keep, 2])
-        except np.linalg.LinAlgError:  # the samples lie on a line
-            return None
-        if not np.all(np.isfinite(coef)):
-            return None
-        resid = pts[:, 2] - design @ coef
-        spread = float(np.median(np.abs(resid[keep])))  # the MAD of least-squares residuals (median ≈ 0)
-        new_keep = np.abs(resid) <= max(k_sigma * 1.4826 * spread, min_residual_m)
-        if np.array_equal(new_keep, keep):
-            break
-        keep = new_keep
-    if keep.sum() < 3:
-        return None
-    resid = pts[keep, 2] - design[keep] @ coef
-    return InclinationFit(
-        gradient=coef[:2].copy(),
-        offset_m=float(coef[2]),
-        rms_m=float(np.sqrt(np.mean(resid**2))),
-        inliers=int(keep.sum()),
-        samples=n,
-        iterations=done,
-    )
-
-
 def _rays_at(rows: np.ndarray, cols: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
     """(N, 3) rays (z = 1) of the pixel centres ``rows``, ``cols`` (N,), with the distortion undone."""
     if intrinsics.distortion is not None:
@@ -356,11 +108,6 @@ def _intersect(ray: np.ndarray, normal: np.ndarray, offset: float) -> np.ndarray
         return None
     s = offset / denom
     return ray * s if s > 0 else None
-
-
-# --------------------------------------------------------------------------------------------
-# The stage
-# --------------------------------------------------------------------------------------------
 
 
 def surface_moments(
@@ -399,15 +146,120 @@ def _wrap_half(angle: float) -> float:
     return -((-angle + 0.5 * math.pi) % math.pi - 0.5 * math.pi)
 
 
+class _Roi(NamedTuple):
+    """The detection's box (one margin wider) in the frame and its mask there (uint8 0/1)."""
+
+    r0: int
+    r1: int
+    c0: int
+    c1: int
+    mask: np.ndarray
+
+
+class _TopPlane(NamedTuple):
+    """The fitted top plane in the camera frame, ``n_cam · x = d_top``, n towards the camera."""
+
+    n_cam: np.ndarray
+    d_top: float
+    d_mid: float  # the object's mid-plane, half the thickness below
+    how: str  # diagnostics: how the plane was found
+
+
+@dataclass
+class _Placement:
+    """Where the object is seen: the camera-frame point of the centre pixel, the object's X axis, and
+    the model point (its in-plane offset from the centre) that the pixel sees."""
+
+    center_cam: np.ndarray
+    x_cam: np.ndarray
+    offset_xy: np.ndarray
+
+
+def _center_pixel(det: Detection, roi: _Roi) -> np.ndarray:
+    """(2,) px: the matched centre, else the mask centroid, else the box centre."""
+    if "center_px" in det.extra:
+        return np.asarray(det.extra["center_px"], dtype=np.float64).reshape(2)
+    mom = cv2.moments(roi.mask, binaryImage=True)
+    if mom["m00"] > 0:
+        return np.array([mom["m10"] / mom["m00"] + roi.c0, mom["m01"] / mom["m00"] + roi.r0])
+    b = det.bbox_xyxy
+    return np.array([0.5 * (b[0] + b[2]) - 0.5, 0.5 * (b[1] + b[3]) - 0.5])
+
+
+def _window_depth(depth: np.ndarray, shape: tuple[int, int], center: np.ndarray, w: int) -> float | None:
+    """The paper's p_z: the median valid depth in the (2w + 1)² window at ``center`` (None without any)."""
+    height, width = shape
+    col, row = int(np.clip(round(center[0]), 0, width - 1)), int(np.clip(round(center[1]), 0, height - 1))
+    patch = depth[max(0, row - w) : row + w + 1, max(0, col - w) : col + w + 1]
+    valid = patch[patch > 0]
+    return float(np.median(valid)) if valid.size else None
+
+
+def _top_plane(
+    fit: HeightPlane | None,
+    z_med: float | None,
+    center: np.ndarray,
+    intr: CameraIntrinsics,
+    ref_from_cam: np.ndarray,
+    half_thickness_m: float,
+) -> _TopPlane | None:
+    """The fitted plane, else a level one through the depth at the centre; None when it faces away."""
+    if fit is not None:
+        n_ref = fit.normal()
+        d_top = fit.offset_m * float(n_ref[2])
+        how = "ok"
+    else:
+        if z_med is None:
+            return None
+        n_ref = np.array([0.0, 0.0, 1.0])
+        d_top = float(n_ref @ (ref_from_cam @ (pixel_ray(center[None], intr)[0] * z_med)))
+        how = "too few samples: flat assumed"
+    n_cam = ref_from_cam.T @ n_ref
+    if n_cam[2] >= 0:  # the top face must face the camera
+        return None
+    return _TopPlane(n_cam, d_top, d_top - half_thickness_m, how)
+
+
+def _image_angle(det: Detection, mask: np.ndarray, geo: PlanarFrame) -> tuple[float, str]:
+    """r_z in the image (``atan2(dv, du)``) and its source: the detection, else the mask's principal axis."""
+    if det.angle_rad is not None:
+        return float(det.angle_rad), "detection"
+    mom = cv2.moments(mask, binaryImage=True)
+    axis = 0.5 * math.atan2(2.0 * mom["mu11"], mom["mu20"] - mom["mu02"]) if mom["m00"] > 0 else 0.0
+    return axis + geo.principal_angle_rad, "moments (no detection angle; 180° ambiguous)"
+
+
+def _compose(
+    fit: HeightPlane | None, place: _Placement, ref_from_cam: np.ndarray, geo: PlanarFrame
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Step 3: (cam_from_obj (4, 4), (r_x, r_y, r_z) rad, slope along X, slope along Y), Rz·Ry·Rx."""
+    x_ref = ref_from_cam @ place.x_cam
+    yaw = math.atan2(x_ref[1], x_ref[0])
+    a, b = (fit.gradient if fit is not None else np.zeros(2)).tolist()
+    slope_x = a * math.cos(yaw) + b * math.sin(yaw)
+    slope_y = -a * math.sin(yaw) + b * math.cos(yaw)
+    euler = euler_from_slopes(slope_x, slope_y, yaw)
+    R = ref_from_cam.T @ rotation_xyz(euler) @ geo.canon_from_obj
+    point_obj = geo.center_obj + geo.canon_from_obj.T @ np.array([*place.offset_xy, 0.0])
+    cam_from_obj = np.eye(4)
+    cam_from_obj[:3, :3] = R
+    cam_from_obj[:3, 3] = place.center_cam - R @ point_obj
+    return cam_from_obj, euler, slope_x, slope_y
+
+
 class AnalyticInclinationEstimator(Estimator):
     """p_x, p_y from the matched centre, p_z from depth, r_x, r_y from the inclination lines, r_z from the match."""
 
     class Params(StageParams):
         center_window_px: int = Field(
-            2, ge=0, description="half-size of the window whose median depth is the paper's p_z at the centre (§4.2)"
+            2,
+            ge=0,
+            description="half-size of the window whose median depth is the paper's p_z at the centre, px (§4.2)",
         )
         edge_margin_px: int = Field(
-            3, ge=0, description="erosion of the particle before the inclination fit: samples away from edges (§4.3)"
+            3,
+            ge=0,
+            description="erosion of the particle before the inclination fit, px: samples away from edges (§4.3)",
         )
         sample_stride_px: int = Field(2, ge=1, description="take every n-th row and column of the particle")
         min_samples: int = Field(30, ge=3, description="fewer samples than this: no inclination fit (flat assumed)")
@@ -415,27 +267,21 @@ class AnalyticInclinationEstimator(Estimator):
             6, ge=1, description="most robust refits of the inclination lines (stop when stable)"
         )
         k_sigma: float = Field(
-            3.0,
-            gt=0,
-            description="samples beyond k·σ (MAD) from the plane are dropped (the D435: σ ≈ 1.4 mm at 0.75 m)",
+            3.0, gt=0, description="samples beyond k·σ (MAD) from the plane are dropped (D435: σ ≈ 1.4 mm at 0.75 m)"
         )
-        min_residual_m: float = Field(
-            0.0002, ge=0, description="floor of that cut, for clean depth (a wall's first 0.2 mm passes it)"
-        )
+        min_residual_m: float = Field(0.0002, ge=0, description="floor of that cut for clean depth, m")
         direction_step_px: float = Field(
-            20.0, gt=0, description="length of the image step along r_z that is back-projected to find the X axis"
+            20.0, gt=0, description="length of the image step along r_z back-projected to find the X axis, px"
         )
         rim_px: int = Field(
-            1, ge=0, description="the mask grown by this much gives the top-face pixels of the refinement (its rim)"
+            1, ge=0, description="growth of the mask that gives the top-face pixels of the refinement, px"
         )
         refine_on_plane: bool = Field(
-            True,
-            description="refine the matched centre and r_z by the top face's centroid and principal axis on the "
-            "fitted plane (perspective-free); False: the paper's matched values",
+            True, description="refine centre and r_z by the top face's moments on the fitted plane (False: as in §4.1)"
         )
         refine_stride_px: int = Field(1, ge=1, description="take every n-th row and column of the top face")
-        max_yaw_refine_deg: float = Field(10.0, ge=0, description="larger yaw corrections are not trusted")
-        max_center_refine_m: float = Field(0.02, ge=0, description="larger centre corrections are not trusted")
+        max_yaw_refine_deg: float = Field(10.0, ge=0, description="largest yaw correction trusted, degrees")
+        max_center_refine_m: float = Field(0.02, ge=0, description="largest centre correction trusted, m")
         min_elongation: float = Field(
             1.3, ge=1, description="top faces less elongated than this have no principal axis to refine r_z with"
         )
@@ -444,7 +290,8 @@ class AnalyticInclinationEstimator(Estimator):
 
     @staticmethod
     def contract_scene() -> Any:
-        from posekit.plugins.detectors.template_match import plate_contract_scene
+        """The brake plate sloped on a line 0.75 m under the camera, with extrinsics."""
+        from posekit.testing.scenes import plate_contract_scene
 
         return plate_contract_scene()
 
@@ -460,7 +307,7 @@ class AnalyticInclinationEstimator(Estimator):
 
     # -- one detection ------------------------------------------------------------------------
 
-    def _roi(self, frame: Frame, det: Detection) -> tuple[int, int, int, int, np.ndarray]:
+    def _roi(self, frame: Frame, det: Detection) -> _Roi:
         """(r0, r1, c0, c1) of the detection's box (one margin wider) and its mask there (uint8 0/1)."""
         height, width = frame.shape
         m = self.params.edge_margin_px
@@ -474,7 +321,7 @@ class AnalyticInclinationEstimator(Estimator):
             roi_mask[
                 max(0, math.floor(y0)) - r0 : math.ceil(y1) - r0, max(0, math.floor(x0)) - c0 : math.ceil(x1) - c0
             ] = 1
-        return r0, r1, c0, c1, roi_mask
+        return _Roi(r0, r1, c0, c1, roi_mask)
 
     def _estimate_one(self, frame: Frame, det: Detection, model: ObjectModel) -> PoseHypothesis | None:
         p = self.params
@@ -482,138 +329,30 @@ class AnalyticInclinationEstimator(Estimator):
         depth = frame.depth
         assert depth is not None
         geo = planar_frame(model)
-        h = geo.half_thickness_m
         ref_from_cam = ref_from_cam_rotation(frame.base_from_cam)
         diag: dict[str, Any] = {"reference": "base" if frame.base_from_cam is not None else "camera looking down"}
-
-        # 1.-2. samples of the eroded particle, the inclination lines as one robust plane fit
-        r0, r1, c0, c1, roi_mask = self._roi(frame, det)
-        roi_depth = depth[r0:r1, c0:c1]
-        m = p.edge_margin_px
-        if m > 0:
-            kernel = _square(m)
-            inner = cv2.erode(roi_mask, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
-        else:
-            inner = roi_mask
-        rim = p.rim_px
-        around = cv2.dilate(roi_mask, _square(rim)) if rim > 0 else roi_mask
-        s = p.sample_stride_px
-        rows, cols = np.nonzero((inner[::s, ::s] > 0) & (roi_depth[::s, ::s] > 0))
-        rows, cols = rows * s + r0, cols * s + c0
-        samples = _rays_at(rows, cols, intr) * depth[rows, cols, None].astype(np.float64)
-        fit = fit_inclination(
-            samples @ ref_from_cam.T, iterations=p.fit_iterations, k_sigma=p.k_sigma, min_residual_m=p.min_residual_m
-        )
-        if fit is not None and fit.inliers < p.min_samples:
-            fit = None
-
-        # the paper's p_z: the median depth over a small window at the centre (a fallback and a diagnostic)
-        height, width = frame.shape
+        roi = self._roi(frame, det)
+        fit = self._inclination_fit(frame, roi, ref_from_cam)  # 1.-2. the inclination lines as one plane
         matched = "center_px" in det.extra
-        if matched:
-            center = np.asarray(det.extra["center_px"], dtype=np.float64).reshape(2)
-        else:
-            mom = cv2.moments(roi_mask, binaryImage=True)
-            if mom["m00"] > 0:
-                center = np.array([mom["m10"] / mom["m00"] + c0, mom["m01"] / mom["m00"] + r0])
-            else:
-                b = det.bbox_xyxy
-                center = np.array([0.5 * (b[0] + b[2]) - 0.5, 0.5 * (b[1] + b[3]) - 0.5])
+        center = _center_pixel(det, roi)
         if not np.all(np.isfinite(center)):
             return None
-        col, row = int(np.clip(round(center[0]), 0, width - 1)), int(np.clip(round(center[1]), 0, height - 1))
-        w = p.center_window_px
-        patch = depth[max(0, row - w) : row + w + 1, max(0, col - w) : col + w + 1]
-        valid = patch[patch > 0]
-        z_med = float(np.median(valid)) if valid.size else None
+        z_med = _window_depth(depth, frame.shape, center, p.center_window_px)
         diag["depth_center_m"] = z_med
-
-        # 4. the top plane in the camera frame: n · x = d, n upward (towards the camera)
-        if fit is not None:
-            n_ref = fit.normal_ref()
-            d_top = fit.offset_m * float(n_ref[2])
-            diag["plane_fit"] = "ok"
-        else:
-            if z_med is None:
-                return None
-            n_ref = np.array([0.0, 0.0, 1.0])
-            d_top = float(n_ref @ (ref_from_cam @ (pixel_ray(center[None], intr)[0] * z_med)))
-            diag["plane_fit"] = "too few samples: flat assumed"
-        n_cam = ref_from_cam.T @ n_ref
-        if n_cam[2] >= 0:  # the top face must face the camera
+        top = _top_plane(fit, z_med, center, intr, ref_from_cam, geo.half_thickness_m)  # 4. n · x = d
+        if top is None:
             return None
-        d_mid = d_top - h
-
-        # 5. r_z: the image direction at the centre, back-projected onto the mid-plane
-        if det.angle_rad is not None:
-            theta = float(det.angle_rad)
-            diag["angle_source"] = "detection"
-        else:
-            mom = cv2.moments(roi_mask, binaryImage=True)
-            axis = 0.5 * math.atan2(2.0 * mom["mu11"], mom["mu20"] - mom["mu02"]) if mom["m00"] > 0 else 0.0
-            theta = axis + geo.principal_angle_rad
-            diag["angle_source"] = "moments (no detection angle; 180° ambiguous)"
-        step = p.direction_step_px * np.array([math.cos(theta), math.sin(theta)])
-        rays = pixel_ray(np.stack([center, center + step]), intr)
-        p_center = _intersect(rays[0], n_cam, d_mid)
-        p_ahead = _intersect(rays[1], n_cam, d_mid)
-        if p_center is None or p_ahead is None:
+        diag["plane_fit"] = top.how
+        theta, diag["angle_source"] = _image_angle(det, roi.mask, geo)  # 5. r_z
+        place = self._placement(center, theta, top, intr)
+        if place is None:
             return None
-        x_cam = p_ahead - p_center
-        x_cam /= np.linalg.norm(x_cam)
-        diag["center_source"] = "matcher" if matched else "mask centroid" if roi_mask.any() else "box centre"
-        # the model point seen at the centre pixel: the centre, or for a mask centroid the top-face centroid
-        offset_xy = geo.top_centroid_xy if diag["center_source"] == "mask centroid" else np.zeros(2)
-
-        # 7. refinement on the fitted plane: the top face's perspective-free centroid and principal axis
-        if fit is not None and (p.refine_on_plane or not matched):
-            tol = max(p.k_sigma * fit.rms_m, p.min_residual_m)
-            t = p.refine_stride_px
-            fr, fc = np.nonzero(around[::t, ::t])
-            fr, fc = fr * t, fc * t
-            z_obs = roi_depth[fr, fc]
-            # the top face: pixels on the plane, and pixels without depth (dropouts) inside the mask;
-            # each is placed where its ray meets the plane, so depth noise does not move it
-            if intr.distortion is None:
-                x = (fc + (c0 - intr.cx)) / intr.fx
-                y = (fr + (r0 - intr.cy)) / intr.fy
-            else:
-                x, y = _rays_at(fr + r0, fc + c0, intr)[:, :2].T
-            n_dot_ray = n_cam[0] * x + n_cam[1] * y + n_cam[2]
-            on_plane = np.abs(n_dot_ray * z_obs - d_top) <= tol
-            on_top = np.where(z_obs > 0, on_plane, roi_mask[fr, fc] > 0)
-            scale = d_top / n_dot_ray[on_top]
-            pts = np.stack([scale * x[on_top], scale * y[on_top], scale]).T  # (N, 3), a view of (3, N) rows
-            if on_top.sum() >= p.min_samples:
-                centroid, psi = surface_moments(pts, n_cam, d_top, x_cam)
-                turn = _wrap_half(psi - geo.principal_angle_rad)
-                if geo.elongation >= p.min_elongation and (
-                    det.angle_rad is None or abs(turn) <= math.radians(p.max_yaw_refine_deg)
-                ):
-                    e2 = np.cross(n_cam, x_cam)
-                    x_cam = math.cos(turn) * x_cam + math.sin(turn) * e2
-                    diag["angle_source"] += ", refined on the plane"
-                    diag["yaw_refinement_deg"] = math.degrees(turn)
-                moved = centroid - h * n_cam
-                if not matched or np.linalg.norm(moved - p_center) <= p.max_center_refine_m:
-                    diag["center_refinement_m"] = float(np.linalg.norm(moved - p_center)) if matched else None
-                    p_center = moved
-                    offset_xy = geo.top_centroid_xy
-                    diag["center_source"] = "top-face centroid on the plane"
-        x_ref = ref_from_cam @ x_cam
-        yaw = math.atan2(x_ref[1], x_ref[0])
-
-        # 3. r_x, r_y from the inclination slopes along the object's axes, composed as Rz·Ry·Rx
-        a, b = (fit.gradient if fit is not None else np.zeros(2)).tolist()
-        slope_x = a * math.cos(yaw) + b * math.sin(yaw)
-        slope_y = -a * math.sin(yaw) + b * math.cos(yaw)
-        euler = euler_from_slopes(slope_x, slope_y, yaw)
-        R = ref_from_cam.T @ rotation_xyz(euler) @ geo.canon_from_obj
-        point_obj = geo.center_obj + geo.canon_from_obj.T @ np.array([*offset_xy, 0.0])
-        cam_from_obj = np.eye(4)
-        cam_from_obj[:3, :3] = R
-        cam_from_obj[:3, 3] = p_center - R @ point_obj
-
+        diag["center_source"] = "matcher" if matched else "mask centroid" if roi.mask.any() else "box centre"
+        if diag["center_source"] == "mask centroid":  # the pixel sees the top-face centroid, not the centre
+            place.offset_xy = geo.top_centroid_xy
+        if fit is not None and (p.refine_on_plane or not matched):  # 7. refinement on the fitted plane
+            self._refine_on_plane(frame, roi, det, geo, fit, top, place, diag)
+        cam_from_obj, euler, slope_x, slope_y = _compose(fit, place, ref_from_cam, geo)  # 3. r_x, r_y
         diag.update(
             {
                 "r_xyz_deg": np.degrees(euler).tolist(),
@@ -635,3 +374,98 @@ class AnalyticInclinationEstimator(Estimator):
                 extra=diag,
             ),
         )
+
+    def _inclination_fit(self, frame: Frame, roi: _Roi, ref_from_cam: np.ndarray) -> HeightPlane | None:
+        """Steps 1–2: the eroded particle's depth samples, in the reference frame, fitted as one robust plane."""
+        p = self.params
+        depth = frame.depth
+        assert depth is not None
+        roi_depth = depth[roi.r0 : roi.r1, roi.c0 : roi.c1]
+        m = p.edge_margin_px
+        if m > 0:
+            inner = cv2.erode(roi.mask, _square(m), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        else:
+            inner = roi.mask
+        s = p.sample_stride_px
+        rows, cols = np.nonzero((inner[::s, ::s] > 0) & (roi_depth[::s, ::s] > 0))
+        rows, cols = rows * s + roi.r0, cols * s + roi.c0
+        samples = _rays_at(rows, cols, frame.intrinsics) * depth[rows, cols, None].astype(np.float64)
+        fit = fit_height_plane(
+            samples @ ref_from_cam.T, iterations=p.fit_iterations, k_sigma=p.k_sigma, min_residual_m=p.min_residual_m
+        )
+        return None if fit is not None and fit.inliers < p.min_samples else fit
+
+    def _placement(self, center: np.ndarray, theta: float, top: _TopPlane, intr: CameraIntrinsics) -> _Placement | None:
+        """Step 5: the centre pixel and an image step along ``theta`` back-projected onto the mid-plane."""
+        step = self.params.direction_step_px * np.array([math.cos(theta), math.sin(theta)])
+        rays = pixel_ray(np.stack([center, center + step]), intr)
+        p_center = _intersect(rays[0], top.n_cam, top.d_mid)
+        p_ahead = _intersect(rays[1], top.n_cam, top.d_mid)
+        if p_center is None or p_ahead is None:
+            return None
+        x_cam = p_ahead - p_center
+        x_cam /= np.linalg.norm(x_cam)
+        return _Placement(p_center, x_cam, np.zeros(2))
+
+    def _top_face_points(self, frame: Frame, roi: _Roi, fit: HeightPlane, top: _TopPlane) -> np.ndarray:
+        """(N, 3) camera-frame points of the top face: mask pixels (grown by ``rim_px``) on the plane and
+        those without depth (dropouts), each placed where its ray meets the plane (depth noise does not move it)."""
+        p = self.params
+        intr = frame.intrinsics
+        depth = frame.depth
+        assert depth is not None
+        r0, c0 = roi.r0, roi.c0
+        around = cv2.dilate(roi.mask, _square(p.rim_px)) if p.rim_px > 0 else roi.mask
+        tol = max(p.k_sigma * fit.rms_m, p.min_residual_m)
+        t = p.refine_stride_px
+        fr, fc = np.nonzero(around[::t, ::t])
+        fr, fc = fr * t, fc * t
+        z_obs = depth[r0 : roi.r1, c0 : roi.c1][fr, fc]
+        if intr.distortion is None:
+            x = (fc + (c0 - intr.cx)) / intr.fx
+            y = (fr + (r0 - intr.cy)) / intr.fy
+        else:
+            x, y = _rays_at(fr + r0, fc + c0, intr)[:, :2].T
+        n_cam, d_top = top.n_cam, top.d_top
+        n_dot_ray = n_cam[0] * x + n_cam[1] * y + n_cam[2]
+        on_plane = np.abs(n_dot_ray * z_obs - d_top) <= tol
+        on_top = np.where(z_obs > 0, on_plane, roi.mask[fr, fc] > 0)
+        scale = d_top / n_dot_ray[on_top]
+        return np.stack([scale * x[on_top], scale * y[on_top], scale]).T  # (N, 3), a view of (3, N) rows
+
+    def _refine_on_plane(
+        self,
+        frame: Frame,
+        roi: _Roi,
+        det: Detection,
+        geo: PlanarFrame,
+        fit: HeightPlane,
+        top: _TopPlane,
+        place: _Placement,
+        diag: dict[str, Any],
+    ) -> None:
+        """Step 7: move ``place`` to the top face's perspective-free centroid and principal axis (in place).
+
+        The matched values bound the corrections (``max_center_refine_m``, ``max_yaw_refine_deg``)
+        and decide the 180° ambiguity; without a matched centre the centroid is the centre.
+        """
+        p = self.params
+        matched = "center_px" in det.extra
+        pts = self._top_face_points(frame, roi, fit, top)
+        if len(pts) < p.min_samples:
+            return
+        centroid, psi = surface_moments(pts, top.n_cam, top.d_top, place.x_cam)
+        turn = _wrap_half(psi - geo.principal_angle_rad)
+        if geo.elongation >= p.min_elongation and (
+            det.angle_rad is None or abs(turn) <= math.radians(p.max_yaw_refine_deg)
+        ):
+            e2 = np.cross(top.n_cam, place.x_cam)
+            place.x_cam = math.cos(turn) * place.x_cam + math.sin(turn) * e2
+            diag["angle_source"] += ", refined on the plane"
+            diag["yaw_refinement_deg"] = math.degrees(turn)
+        moved = centroid - geo.half_thickness_m * top.n_cam
+        if not matched or np.linalg.norm(moved - place.center_cam) <= p.max_center_refine_m:
+            diag["center_refinement_m"] = float(np.linalg.norm(moved - place.center_cam)) if matched else None
+            place.center_cam = moved
+            place.offset_xy = geo.top_centroid_xy
+            diag["center_source"] = "top-face centroid on the plane"

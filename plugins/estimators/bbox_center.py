@@ -1,21 +1,10 @@
 """Pose initialisation from a detection box (paper 000, §III-A.2, eq. 2).
 
-Position: the box's centre pixel (u, v) and its depth z give, by eq. 2,
-``x = (u − c_x)·z / f_x`` and ``y = (v − c_y)·z / f_y``. The paper reads z at the centre pixel;
-when that pixel has no depth, the median of the valid depths in a small window around it is used,
-then the median over the detection mask. When the detection has a mask, only depths inside it
-count: the paper's argument that the box centre lies on the object holds for convex shapes, and
-the centre of a non-convex object's box (an L-shape, a hammer seen along its handle) can fall on
-the background behind it. Because the depth is that of the *visible surface*, the
-point is pushed along the pixel's ray by half the object's extent along the view direction (for
-the chosen orientation), so that the model's centre, not its front face, is initialised.
-
-Orientation: "a rough guess is made using the bounding box height/width ratio, e.g. a standing
-bottle should have a ratio ≥ 1, while a fallen bottle should have a ratio ≤ 1". Standing maps the
-model's up axis against gravity; fallen lays it horizontal, across the image. Gravity comes from
-the frame's ``base_from_cam`` when known, else from the ``gravity_cam`` param (default: image
-down, +y of an upright camera). The roll about the up axis is left at 0; the multi-start refiner
-explores the rest.
+Position: the box's centre pixel (u, v) at its depth z, ``x = (u − c_x)·z / f_x``,
+``y = (v − c_y)·z / f_y`` (eq. 2), with z from the centre pixel, else a window, else the mask
+(only depths inside the mask), pushed back by half the object's extent along the ray. Orientation:
+standing or fallen by the box's height/width ratio, against gravity (``base_from_cam``, else
+``gravity_cam``). Rationale: docs/methods/000.md, ``estimators.bbox_center``.
 """
 
 from __future__ import annotations
@@ -58,9 +47,13 @@ class BBoxCenterEstimator(Estimator):
     """Box centre + depth (eq. 2) for position, box aspect ratio for a standing/fallen orientation."""
 
     class Params(StageParams):
-        window_px: int = Field(3, ge=0, description="half-size of the window used when the centre pixel has no depth")
+        window_px: int = Field(
+            3, ge=0, description="half-size of the window used when the centre pixel has no depth, px"
+        )
         up_axis: Literal["x", "y", "z"] = Field("z", description="the model axis that points up when standing")
-        standing_ratio: float = Field(1.0, gt=0, description="h/w ≥ this means standing (paper: 1)")
+        standing_ratio: float = Field(
+            1.0, gt=0, description="box height/width at or above which the object stands (paper 000 §III-A.2: 1)"
+        )
         centroid_shift: bool = Field(True, description="push the depth by half the object's extent along the ray")
         gravity_cam: tuple[float, float, float] = Field(
             (0.0, 1.0, 0.0), description="gravity in the camera frame when the frame has no base_from_cam"

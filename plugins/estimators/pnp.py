@@ -1,49 +1,11 @@
 """6-DoF pose from 2-D keypoints and their 3-D model points by PnP, with or without RANSAC (paper 002, § 5.3).
 
-Paper 002 compares its analytic method with "hybrid" pipelines: YOLO-v8 finds five keypoints of
-the brake-pad plate (four outline corners and a reference point, § 5.1), and a PnP solver turns
-them into the plate's pose. It uses OpenCV's solvers EPnP (§ 5.3.1), IPPE (§ 5.3.2), the
-iterative Levenberg–Marquardt one (§ 5.3.3) and AP3P (§ 5.3.4), each alone and wrapped in RANSAC
-(§ 5.3.5); posekit adds SQPnP. The images are undistorted first (§ 5.2): here the *keypoints*
-are undistorted (``cv2.undistortPoints`` with ``P = K``) when the frame's intrinsics carry
-distortion, and the solver then runs with zero distortion.
-
-Model points come from ``model.annotations["keypoints"]`` ((K, 3) metres, object frame, read
-from the ``posekit`` key of models_info; the object library stores them there), the image points
-from the detection's ``keypoints`` ((K, 2) px, in the same order). ``keypoint_names`` picks a
-subset (and order) by the model's ``annotations["keypoint_names"]``. Non-finite detection
-keypoints (a detector's "not visible") are left out.
-
-Choices where OpenCV or the paper leave one open (all documented in the params):
-
-- Every solver goes through ``cv2.solvePnPGeneric``, and of the solutions it returns the one with
-  the lowest reprojection RMSE over the keypoints used is kept. IPPE returns two (the planar
-  two-fold ambiguity); AP3P on four points returns the ones OpenCV keeps after its fourth-point
-  check.
-- AP3P is a minimal solver (3 points, plus a fourth to pick among its up to four solutions; § 5.3.4
-  "additional checks are made for the correct solution (e.g., using a fourth point)"). With more
-  than four keypoints and no RANSAC, the three keypoints spanning the largest triangle are solved
-  and, of its solutions, the one that reprojects *all* keypoints best is kept: the paper's check
-  generalised to every extra point, and no least-squares step (which would make it the iterative
-  solver). Use ``keypoint_names`` to choose the four points yourself.
-- RANSAC (``cv2.solvePnPRansac``: minimal samples of 5 points with EPnP, or 4 with AP3P) finds the
-  inliers; the chosen solver is then re-run on the inliers, so "RANSAC/IPPE" is IPPE on the
-  inliers. (OpenCV alone skips both steps when there are only 5 points and returns its EPnP
-  kernel's answer for every flag.) OpenCV's RANSAC draws its samples from a fixed internal seed,
-  so the result is deterministic.
-- EPnP is ill-conditioned on coplanar points such as the plate's five keypoints: on exact
-  keypoints OpenCV's EPnP returned the exact pose for only 25 % of 300 random top-up views, and
-  otherwise a wrong, typically flipped one (reprojection RMSE 1.1 px at least, 7 px median). That
-  is the method, not a bug here; ``fit_error`` (the RMSE) shows it.
-- OpenCV's IPPE is reliable only for points on the plane z = 0 (for another plane it can return
-  the pose mirrored through it), so IPPE solves in the keypoints' own plane frame. AP3P on exactly
-  3 points goes through ``cv2.solveP3P`` (``solvePnPGeneric`` wants 4) and is ambiguous: up to
-  four solutions reproject exactly, and the first is kept (``diagnostics.extra["solutions"]``).
-
-The reprojection check is vectorised over solutions and keypoints. Speed (one plate, five
-keypoints, the whole ``estimate`` call, median of 300, on two cores shared with other jobs):
-0.4–0.8 ms without RANSAC and 0.6–1.1 ms with it (the iterative solver is the slowest: OpenCV's
-LM alone takes 0.38 ms); the goal is ≤ 1 ms per object.
+The paper's hybrid pipelines: keypoints from a detector (YOLO-v8-pose, § 5.1) turned into a pose
+by OpenCV's EPnP (§ 5.3.1), IPPE (§ 5.3.2), iterative LM (§ 5.3.3) or AP3P (§ 5.3.4), each alone or
+in RANSAC (§ 5.3.5); posekit adds SQPnP. Keypoints are undistorted first (§ 5.2). Model points are
+``model.annotations["keypoints"]``, image points the detection's ``keypoints`` in the same order;
+of a solver's solutions the lowest reprojection RMSE wins. Solver choices and their caveats:
+docs/methods/002.md, ``estimators.pnp``.
 """
 
 from __future__ import annotations
@@ -56,6 +18,7 @@ import numpy as np
 from pydantic import Field
 
 from posekit.errors import InputError
+from posekit.geometry.planes import planarity_rms_m, principal_plane
 from posekit.stages import Estimator, Models, StageParams
 from posekit.types import Detection, Frame, ObjectModel, PoseDiagnostics, PoseHypothesis
 
@@ -64,7 +27,6 @@ __all__ = [
     "SOLVER_FLAGS",
     "PnPEstimator",
     "check_pnp_inputs",
-    "planarity_rms_m",
     "reprojection_errors_px",
     "solve_pnp",
 ]
@@ -82,13 +44,6 @@ SOLVER_FLAGS: dict[str, int] = {
 #: Fewest keypoints each solver accepts (OpenCV's limits; SQPnP takes 3 but is then ambiguous).
 MIN_POINTS: dict[str, int] = {"epnp": 4, "ippe": 4, "iterative": 4, "ap3p": 3, "sqpnp": 4}
 _RANSAC_MIN_POINTS = 4  # cv2.solvePnPRansac needs at least 4 correspondences
-
-
-def planarity_rms_m(points: np.ndarray) -> float:
-    """RMS distance (metres) of ``points: (N, 3)`` from their least-squares plane (smallest singular value / √N)."""
-    centred = points - points.mean(axis=0)
-    sing = np.linalg.svd(centred, compute_uv=False)
-    return float(sing[-1] / np.sqrt(len(points))) if len(sing) == 3 else 0.0
 
 
 def reprojection_errors_px(
@@ -125,8 +80,7 @@ def _largest_triangle(points: np.ndarray) -> np.ndarray:
 
 def _plane_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(plane_from_obj rotation (3, 3), translation (3,)) putting ``points: (N, 3)`` on z = 0, centred."""
-    centroid = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centroid)
+    centroid, vt, _ = principal_plane(points)
     R = vt if np.linalg.det(vt) > 0 else vt * np.array([[1.0], [1.0], [-1.0]])
     return R, -R @ centroid
 
@@ -212,26 +166,19 @@ class PnPEstimator(Estimator):
 
     class Params(StageParams):
         solver: Solver = Field(
-            "iterative",
-            description="OpenCV SOLVEPNP_* solver (paper 002 § 5.3.1–5.3.4; SQPnP added). Default: OpenCV's own "
-            "default, the iterative LM solver, which § 5.3.3 calls the most accurate",
+            "iterative", description="OpenCV SOLVEPNP_* solver (paper 002 § 5.3.1–5.3.4, SQPnP added; § 5.3.3: LM)"
         )
         ransac: bool = Field(False, description="wrap the solver in cv2.solvePnPRansac (paper 002 § 5.3.5)")
         reprojection_threshold_px: float = Field(
-            8.0, gt=0, description="RANSAC inlier threshold, px (OpenCV's default; the paper states none)"
+            8.0, gt=0, description="RANSAC inlier threshold, px (OpenCV's default; the paper gives none)"
         )
         ransac_iterations: int = Field(100, ge=1, description="RANSAC iterations (OpenCV's default)")
         ransac_confidence: float = Field(0.99, gt=0, lt=1, description="RANSAC confidence (OpenCV's default)")
         keypoint_names: tuple[str, ...] | None = Field(
-            None,
-            description="subset and order of the model's keypoint_names to use (None: all of them, in order; "
-            "paper 002 uses all five)",
+            None, description="subset and order of the model's keypoint_names (None: all, as the paper's five)"
         )
         planarity_tolerance_m: float = Field(
-            5e-4,
-            ge=0,
-            description="IPPE refuses model keypoints farther (RMS) than this from a plane; 0.5 mm, the precision "
-            "of a models_info annotation in whole mm",
+            5e-4, ge=0, description="IPPE refuses model keypoints farther (RMS) than this from a plane, m"
         )
 
     requires = frozenset({"keypoints"})
@@ -343,7 +290,7 @@ class PnPEstimator(Estimator):
     @staticmethod
     def contract_scene() -> Any:
         """The brake plate seen from 0.75 m with exact keypoints (the default scene has no keypoints)."""
-        from posekit.plugins.detectors.contour_keypoints import default_plate_scene
+        from posekit.testing.scenes import default_plate_scene
 
         return default_plate_scene()
 

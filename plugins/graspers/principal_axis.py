@@ -1,21 +1,10 @@
 """Principal-axis two-finger grasp selection (paper 000, §III-C).
 
-1. The object's principal axis ``a`` is the first PCA axis of its model points (the axis along
-   which the object is biggest).
-2. Approach directions ``d(θ)``, θ ∈ [0, 2π), lie in the plane orthogonal to ``a``. The fingers
-   close along ``c(θ) = a × d(θ)``; the subset Δ keeps the θ where the object's width along
-   ``c`` fits the gripper's maximum opening.
-3. The ideal approach θ₀ ∈ Δ is the most vertical one (the most aligned with gravity, from
-   ``base_from_cam`` or the ``gravity_cam`` param). When ``a`` is co-linear with gravity (every
-   approach is horizontal), θ₀ is the approach best aligned with the robot-to-object direction.
-4. Candidates tilted from the ideal one by pre-defined angles are added, each with a pre-grasp
-   pose offset backwards along its approach.
-5. A reachability check ranks them: by default a workspace sphere around the robot base; a
-   plugin replaces it by implementing the ``posekit_grasp_reachability`` hook.
-
-Gripper frame: +z is the approach direction, +x the closing direction. The tool centre point is
-on the approach line through the model centre, as deep as the fingers allow: the palm stops just
-short of the object's near side (``finger_depth_m`` centred on the TCP).
+Approaches lie in the plane orthogonal to the model's first PCA axis, the fingers closing along
+axis × approach where the width fits the gripper; the most vertical one (the best aligned with the
+robot-to-object direction when the axis is vertical) and pre-defined tilts of it are ranked by a
+reachability check (a workspace sphere, or the ``posekit_grasp_reachability`` hook). Gripper +z is
+the approach, +x the closing direction. Rationale: docs/methods/000.md, ``graspers.principal_axis``.
 """
 
 from __future__ import annotations
@@ -70,25 +59,28 @@ class PrincipalAxisGrasper(Grasper):
     """Most-vertical approach orthogonal to the principal axis, within the gripper's opening."""
 
     class Params(StageParams):
-        max_width_m: float = Field(0.085, gt=0, description="the gripper's maximum opening")
-        clearance_m: float = Field(0.01, ge=0, description="opening beyond the object's width")
+        max_width_m: float = Field(0.085, gt=0, description="the gripper's maximum opening, m")
+        clearance_m: float = Field(0.01, ge=0, description="opening beyond the object's width, m")
         n_directions: int = Field(72, ge=4, description="approach angles θ sampled in [0, 2π)")
         tilt_angles_deg: list[float] = Field(
-            default_factory=lambda: [15.0, 30.0, 45.0], description="tilts of the ideal approach (paper: pre-defined)"
+            default_factory=lambda: [15.0, 30.0, 45.0],
+            description="tilts of the ideal approach, degrees (paper 000 §III-C: pre-defined)",
         )
-        pre_grasp_offset_m: float = Field(0.10, ge=0, description="pre-grasp distance back along the approach")
+        pre_grasp_offset_m: float = Field(0.10, ge=0, description="pre-grasp distance back along the approach, m")
         finger_depth_m: float = Field(
-            0.04, gt=0, description="finger length: the TCP is set so the palm clears the object"
+            0.04, gt=0, description="finger length, m: the TCP is set so that the palm clears the object"
         )
-        palm_clearance_m: float = Field(0.002, ge=0, description="gap between the palm and the object's near side")
-        colinear_tol_deg: float = Field(10.0, gt=0, description="principal axis this close to gravity = co-linear")
+        palm_clearance_m: float = Field(0.002, ge=0, description="gap between the palm and the object's near side, m")
+        colinear_tol_deg: float = Field(
+            10.0, gt=0, description="a principal axis this close to gravity is co-linear with it, degrees"
+        )
         gravity_cam: tuple[float, float, float] = Field(
             (0.0, 1.0, 0.0), description="gravity in the camera frame when the frame has no base_from_cam"
         )
         robot_cam: tuple[float, float, float] | None = Field(
-            None, description="robot base position in the camera frame (default: from base_from_cam, else the camera)"
+            None, description="robot base position in the camera frame, m (None: from base_from_cam, else the camera)"
         )
-        reach_radius_m: float = Field(1.0, gt=0, description="workspace sphere radius around the robot base")
+        reach_radius_m: float = Field(1.0, gt=0, description="workspace sphere radius around the robot base, m")
 
     requires = frozenset({"mesh"})
 

@@ -1,25 +1,9 @@
 """Suction (or magnetic) cup at the centre of gravity, on the top face (paper 002, §1 and §6).
 
-Paper 002 picks heavy (1.5 kg) brake-pad plates "from the center of gravity with a vacuum–magnetic
-gripper": a plate gripped off its centre tilts under its own weight and misses the 2 mm slot. The
-grasp here:
-
-1. **Centre of gravity**: the volume centroid of the model's mesh (uniform density,
-   :func:`posekit.datasets.models.volume_centroid`, trimesh mass properties; the surface centroid
-   for a mesh that is not watertight). It is computed once per model.
-2. **Top face**: of the six faces of the model's bounding box, the one whose outward normal is
-   most against gravity for the estimated pose — gravity from the frame's ``base_from_cam``, else
-   "towards the camera" (the camera looks down on the line, §3).
-3. **Cup point**: the CoG projected onto the top face along that normal — the last surface hit
-   by the ray from the CoG along the normal (trimesh ray cast, once per model and face), or the
-   bounding-box face when the ray finds no surface (a hole above the CoG).
-4. **Approach** along the inward normal (the gripper's +z), with a pre-grasp pose
-   ``approach_offset_m`` back along it. The gripper's +x is the model's in-plane axis next in
-   cyclic order after the normal (for the plate: its long x axis), so that the part hangs in a
-   known orientation for placing.
-
-``kind = "suction"``, ``width = 0``; ``obj_from_gripper`` is filled (what the outcome checks in
-:mod:`posekit.metrics.grasp` use), and ``base_from_gripper`` when the frame has extrinsics.
+The cup point is the model's volume centroid moved along the top face's normal (the box face
+most against gravity, else facing the camera) to the outermost surface; the approach runs along
+the inward normal, with a pre-grasp ``approach_offset_m`` back. ``kind = "suction"``, ``width = 0``.
+Rationale: docs/methods/002.md, ``graspers.suction_cog``.
 """
 
 from __future__ import annotations
@@ -93,7 +77,7 @@ class SuctionCoGGrasper(Grasper):
 
     class Params(StageParams):
         approach_offset_m: float = Field(
-            0.05, ge=0, description="pre-grasp distance back along the approach (not given in the paper)"
+            0.05, ge=0, description="pre-grasp distance back along the approach, m (not given in the paper)"
         )
         gravity_cam: tuple[float, float, float] | None = Field(
             None,
@@ -104,7 +88,8 @@ class SuctionCoGGrasper(Grasper):
 
     @staticmethod
     def contract_scene() -> object:
-        from posekit.plugins.detectors.template_match import plate_contract_scene
+        """The brake plate sloped on a line 0.75 m under the camera, with extrinsics."""
+        from posekit.testing.scenes import plate_contract_scene
 
         return plate_contract_scene()
 

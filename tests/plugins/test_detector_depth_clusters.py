@@ -7,16 +7,11 @@ import pytest
 import trimesh
 
 from posekit.geometry.camera import depth_to_point_map
+from posekit.geometry.planes import find_support_planes, fit_planes_ransac, on_support
 from posekit.geometry.render import render_scene
 from posekit.geometry.se3 import look_at, transform_points
 from posekit.metrics.detection import box_iou
-from posekit.plugins.detectors.depth_clusters import (
-    DepthClusterDetector,
-    find_support_planes,
-    fit_planes_ransac,
-    on_support,
-    size_cost,
-)
+from posekit.plugins.detectors.depth_clusters import DepthClusterDetector, size_cost
 from posekit.testing import check_contract
 from posekit.types import CameraIntrinsics, Frame, ObjectModel
 

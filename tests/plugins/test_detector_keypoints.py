@@ -12,12 +12,15 @@ import pytest
 from posekit.datasets.objects import _brake_outline, brake_plate
 from posekit.datasets.synth import Synthesizer
 from posekit.errors import ConfigError, InputError
+from posekit.geometry.keypoints import image_angle_rad, project_model_keypoints
 from posekit.geometry.se3 import from_euler_xyz_deg, make_transform, rotation_angle_deg
-from posekit.plugins.detectors.contour_keypoints import ContourKeypointDetector, plate_scene, plate_template
-from posekit.plugins.detectors.ground_truth import GroundTruthDetector, image_angle_rad, project_model_keypoints
-from posekit.plugins.detectors.onnx_keypoints import OnnxKeypointDetector, letterbox, write_toy_pose_model
+from posekit.plugins.detectors.contour_keypoints import ContourKeypointDetector, plate_template
+from posekit.plugins.detectors.ground_truth import GroundTruthDetector
+from posekit.plugins.detectors.onnx_keypoints import OnnxKeypointDetector, letterbox
 from posekit.plugins.estimators.pnp import PnPEstimator
 from posekit.testing import check_contract, default_scene
+from posekit.testing.scenes import plate_scene
+from posekit.testing.toy_models import write_toy_pose_model
 from posekit.types import CameraIntrinsics, Frame, FrameId, ObjectModel
 
 # --------------------------------------------------------------------------------------------

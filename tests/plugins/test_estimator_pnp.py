@@ -9,8 +9,9 @@ import trimesh
 from posekit.datasets.objects import brake_plate
 from posekit.errors import InputError
 from posekit.geometry.camera import project
+from posekit.geometry.planes import planarity_rms_m
 from posekit.geometry.se3 import from_euler_xyz_deg, make_transform, random_rotations, rotation_angle_deg
-from posekit.plugins.estimators.pnp import PnPEstimator, planarity_rms_m, solve_pnp
+from posekit.plugins.estimators.pnp import PnPEstimator, solve_pnp
 from posekit.testing import check_contract
 from posekit.types import CameraIntrinsics, Detection, Frame, ObjectModel
 

@@ -19,13 +19,13 @@ from posekit.datasets.objects import get_object
 from posekit.datasets.synth import BRAKE_TABLE2
 from posekit.errors import ConfigError
 from posekit.geometry import se3
+from posekit.geometry.keypoints import image_angle_of_axis
+from posekit.geometry.planes import fit_height_plane
 from posekit.geometry.render import render_depth
 from posekit.plugins.detectors.template_match import TemplateMatchDetector, render_top_view
 from posekit.plugins.estimators.analytic_inclination import (
     AnalyticInclinationEstimator,
     euler_from_slopes,
-    fit_inclination,
-    image_angle_of_axis,
     rotation_xyz,
 )
 from posekit.testing import check_contract
@@ -130,7 +130,7 @@ def test_inclination_fit_is_robust() -> None:
     xy = rng.uniform(-0.07, 0.07, (600, 2))
     z = 0.3 + 0.8 * xy[:, 0] - 0.1 * xy[:, 1] + rng.normal(0, 3e-4, 600)
     z[:60] -= rng.uniform(0.004, 0.05, 60)  # 10 % outliers: a wall and the support
-    fit = fit_inclination(np.column_stack([xy, z]), min_residual_m=5e-4)
+    fit = fit_height_plane(np.column_stack([xy, z]), min_residual_m=5e-4)
     assert fit is not None
     np.testing.assert_allclose(fit.gradient, [0.8, -0.1], atol=5e-3)
     assert fit.inliers <= 545 and fit.rms_m < 5e-4

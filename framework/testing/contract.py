@@ -1,43 +1,19 @@
-"""The reusable contract test every posekit method must pass.
+"""The contract checks every posekit method must pass (:func:`check_contract`).
 
-Third-party authors call it from their own pytest suite::
+1. **params**: every ``Params`` field has a description, the defaults build and round-trip, an
+   unknown key is a :class:`ConfigError` naming it, and the schema is JSON;
+2. **types**: a list of what the stage produces, naming only objects that exist;
+3. **bad input**: :class:`InputError` for frames that miss what ``requires`` declares (all-zero
+   or missing depth, missing RGB, ground truth or extrinsics) and for unknown objects;
+4. **undeclared inputs**: with each input it does not declare absent ("rgb", "depth",
+   "extrinsics" set to None; "mesh": mesh arrays that raise on any use, caught even when the
+   method swallows the error, and no models at all unless it declares "keypoints"; "keypoints":
+   no keypoint annotations; "mask": unmasked upstream detections; "gt": always hidden), the
+   method still runs, though it may return fewer results;
+5. **determinism**: two instances with one seed, and one instance called twice, agree.
 
-    from posekit.testing import check_contract
-
-    def test_contract():
-        check_contract(MyRefiner)                       # a class ...
-        check_contract("refiners.mine", params={...})   # ... or a registry name
-
-It checks that the method:
-
-1. **params**: every ``Params`` field has a non-empty description (``Field(..., description=...)``),
-   builds from its defaults, rejects an unknown key with a :class:`ConfigError` naming it, and
-   publishes a JSON-serialisable schema;
-2. **types**: returns a list of the type its stage produces, for objects that exist;
-3. **bad input**: raises :class:`InputError` for frames that do not meet its ``requires``
-   (all-zero or missing depth, missing RGB, missing ground truth or extrinsics) and for inputs
-   that name an unknown object;
-4. **undeclared inputs**: it reads only what it declares in ``requires``. For each input it does
-   not declare (and the scene has), it runs once with that input absent and must still run,
-   though it may return fewer results:
-
-   - "rgb", "depth": ``frame.rgb`` or ``frame.depth`` is None (the other image stays: a Frame
-     needs one);
-   - "extrinsics": ``frame.base_from_cam`` is None;
-   - "mesh": models without meshes (vertices, faces, normals and colours raise on any use,
-     caught even if the method swallows the error; diameter, box, symmetries and annotations
-     stay), and, unless it declares "keypoints", no models at all;
-   - "keypoints": models without ``annotations["keypoints"]``;
-   - "mask": upstream detections without masks;
-   - "gt": the ground truth is hidden from every call;
-
-5. **determinism**: two instances built with the same seed, and one instance called twice,
-   give identical outputs.
-
-The default scene is a small rendered one: a box-shaped object standing in front of a wall,
-with its ground truth. A method that needs something else (keypoint annotations, a trained
-model, a particular object) sets the class attribute ``contract_scene`` to a function
-returning a :class:`ContractScene`, and ``contract_params`` to the params to test with.
+A method that needs another scene than :func:`~posekit.testing.scenes.default_scene` names one
+of :mod:`posekit.testing.scenes` in its ``contract_scene()``, and sets ``contract_params``.
 """
 
 from __future__ import annotations
@@ -54,37 +30,10 @@ from pydantic import BaseModel
 
 from posekit.errors import ConfigError, InputError
 from posekit.stages import Stage
-from posekit.types import (
-    CameraIntrinsics,
-    Detection,
-    Frame,
-    FrameId,
-    Grasp,
-    GroundTruthInstance,
-    ObjectModel,
-    PoseHypothesis,
-)
+from posekit.testing.scenes import ContractScene, default_scene
+from posekit.types import Detection, Frame, Grasp, ObjectModel, PoseHypothesis
 
-__all__ = ["ContractReport", "ContractScene", "check_contract", "default_scene", "perturb", "undocumented_params"]
-
-
-@dataclass
-class ContractScene:
-    """A frame, its models and ready-made upstream inputs for each stage kind.
-
-    Attributes:
-        frame: the frame (with ground truth, which the check hides from non-oracle methods).
-        models: obj_id -> model.
-        detections: inputs for an estimator.
-        hypotheses: inputs for a refiner or a selector.
-        poses: inputs for a grasper.
-    """
-
-    frame: Frame
-    models: dict[int, ObjectModel]
-    detections: list[Detection] = field(default_factory=list)
-    hypotheses: list[PoseHypothesis] = field(default_factory=list)
-    poses: list[PoseHypothesis] = field(default_factory=list)
+__all__ = ["ContractReport", "check_contract", "undocumented_params"]
 
 
 @dataclass
@@ -94,58 +43,6 @@ class ContractReport:
     method: str
     checks: list[str] = field(default_factory=list)
     outputs: int = 0
-
-
-def perturb(cam_from_obj: np.ndarray, *, shift_m: float = 0.005, angle_deg: float = 3.0) -> np.ndarray:
-    """A fixed small offset (about an oblique axis) of a pose, to feed refiners."""
-    from posekit.geometry.se3 import axis_angle_to_matrix
-
-    axis = np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5])
-    out = np.array(cam_from_obj, dtype=float)
-    out[:3, :3] = axis_angle_to_matrix(axis * np.deg2rad(angle_deg)) @ out[:3, :3]
-    out[:3, 3] += shift_m * np.array([1.0, -1.0, 1.0]) / np.sqrt(3.0)
-    return out
-
-
-def _box_model(obj_id: int, extents_m: tuple[float, float, float]) -> ObjectModel:
-    import trimesh
-
-    mesh = trimesh.creation.box(extents=extents_m)
-    return ObjectModel.from_arrays(
-        obj_id, mesh.vertices, mesh.faces, name=f"contract_box_{obj_id}", vertex_normals=mesh.vertex_normals
-    )
-
-
-def default_scene(*, width: int = 320, height: int = 240, im_id: int = 0) -> ContractScene:
-    """A 60×40×100 mm box 0.5 m from the camera, tilted, in front of a wall at 0.65 m."""
-    from posekit.geometry.render import render_scene
-    from posekit.geometry.se3 import from_euler_xyz_deg, make_transform
-
-    intr = CameraIntrinsics(fx=300.0, fy=300.0, cx=(width - 1) / 2, cy=(height - 1) / 2, width=width, height=height)
-    model = _box_model(1, (0.06, 0.04, 0.10))
-    cam_from_obj = make_transform(from_euler_xyz_deg([20.0, -30.0, 15.0]), [0.01, -0.005, 0.5])
-    wall_v = np.array([[-1, -1, 0.65], [1, -1, 0.65], [1, 1, 0.65], [-1, 1, 0.65]], dtype=float)
-    wall_f = np.array([[0, 1, 2], [0, 2, 3]])
-    out = render_scene(intr, [(model, cam_from_obj)], background=[(wall_v, wall_f)], full_masks=True)
-    shade = np.clip(np.abs(out.normals[..., 2]), 0.2, 1.0)
-    color = np.where((out.instance == 0)[..., None], [200, 80, 40], [120, 120, 120])
-    rgb = (color * shade[..., None]).astype(np.uint8)
-    visible = out.instance == 0
-    ys, xs = np.nonzero(visible)
-    box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=float)
-    assert out.full_masks is not None
-    gt = GroundTruthInstance(
-        obj_id=1,
-        cam_from_obj=cam_from_obj,
-        bbox_visib_xyxy=box,
-        mask_visib=visible,
-        visib_fract=float(visible.sum() / max(1, out.full_masks[0].sum())),
-    )
-    frame = Frame(rgb=rgb, depth=out.depth, intrinsics=intr, frame_id=FrameId(0, im_id), gt=(gt,))
-    det = Detection(obj_id=1, score=0.9, bbox_xyxy=box, mask=visible)
-    hyp = PoseHypothesis(obj_id=1, cam_from_obj=perturb(cam_from_obj), score=0.5, detection=det)
-    exact = PoseHypothesis(obj_id=1, cam_from_obj=cam_from_obj, score=0.9, detection=det)
-    return ContractScene(frame=frame, models={1: model}, detections=[det], hypotheses=[hyp], poses=[exact])
 
 
 def _resolve(method: str | type[Stage], registry: Any) -> tuple[str, type[Stage]]:
@@ -330,9 +227,22 @@ def check_contract(
         factory = getattr(cls, "contract_scene", None)
         scene = factory() if factory is not None else default_scene()
     report = ContractReport(method=name)
-    produced = {"detections": Detection, "poses": PoseHypothesis, "grasps": Grasp}
+    stage = _check_params(name, cls, params, seed)
+    report.checks.append("params")
+    outputs = _check_types(name, cls, stage, scene)
+    report.outputs = len(outputs)
+    report.checks.append("types")
+    n_bad = _check_bad_input(name, cls, stage, scene)
+    report.checks.append(f"bad input ({n_bad} cases)")
+    n_absent = _check_absent_inputs(name, cls, params, seed, scene)
+    report.checks.append(f"undeclared inputs absent ({n_absent} cases)")
+    _check_determinism(name, cls, params, seed, scene, stage, outputs)
+    report.checks.append("determinism")
+    return report
 
-    # 1. params (built first: that also resolves the annotations of nested models)
+
+def _check_params(name: str, cls: type[Stage], params: Mapping[str, Any], seed: int) -> Stage:
+    """Check 1 (built first: that also resolves the annotations of nested models); the stage built with ``params``."""
     defaults = cls.Params()
     undocumented = undocumented_params(cls.Params)
     assert not undocumented, (
@@ -347,10 +257,12 @@ def check_contract(
         assert "__contract_unknown_key__" in str(err), f"{name}: unknown-key error does not name the key: {err}"
     else:
         raise AssertionError(f"{name}: Params accepted an unknown key (it must forbid extra keys)")
-    stage = cls(params, seed=seed)
-    report.checks.append("params")
+    return cls(params, seed=seed)
 
-    # 2. output types
+
+def _check_types(name: str, cls: type[Stage], stage: Stage, scene: ContractScene) -> list[Any]:
+    """Check 2: the outputs are a list of the stage's product, naming only known objects; the outputs."""
+    produced = {"detections": Detection, "poses": PoseHypothesis, "grasps": Grasp}
     outputs = _call(stage, scene)
     assert isinstance(outputs, list), f"{name}: returned {type(outputs).__name__}, expected a list"
     want = produced.get(cls.produces)
@@ -361,37 +273,48 @@ def check_contract(
         obj_id = getattr(item, "obj_id", None)
         if obj_id is not None and "mesh" in cls.requires:
             assert obj_id in scene.models, f"{name}: output names obj_id {obj_id}, which has no model"
-    report.outputs = len(outputs)
-    report.checks.append("types")
+    return outputs
 
-    # 3. bad input
-    bad_cases: list[tuple[str, Any, list[Any] | None]] = [("not a Frame", "not a frame", None)]
+
+def _bad_input_cases(cls: type[Stage], stage: Stage, scene: ContractScene) -> list[tuple[str, Any, list[Any] | None]]:
+    """(label, frame, upstream or None) of each input that must raise InputError."""
+    cases: list[tuple[str, Any, list[Any] | None]] = [("not a Frame", "not a frame", None)]
     frame = scene.frame
     if "depth" in cls.requires:
-        bad_cases.append(("all-zero depth", replace(frame, depth=np.zeros_like(frame.depth)), None))
+        cases.append(("all-zero depth", replace(frame, depth=np.zeros_like(frame.depth)), None))
         if frame.rgb is not None:
-            bad_cases.append(("no depth", replace(frame, depth=None), None))
+            cases.append(("no depth", replace(frame, depth=None), None))
     if "rgb" in cls.requires and frame.depth is not None:
-        bad_cases.append(("no rgb", replace(frame, rgb=None), None))
+        cases.append(("no rgb", replace(frame, rgb=None), None))
     if "gt" in cls.requires:
-        bad_cases.append(("no ground truth", frame.without_gt(), None))
+        cases.append(("no ground truth", frame.without_gt(), None))
     if "extrinsics" in cls.requires:
-        bad_cases.append(("no extrinsics", replace(frame, base_from_cam=None), None))
+        cases.append(("no extrinsics", replace(frame, base_from_cam=None), None))
     if "mesh" in cls.requires:
         unknown = _unknown_object_input(stage, scene)
         if unknown is not None:
-            bad_cases.append(("unknown obj_id", frame, unknown))
-    for label, bad_frame, upstream in bad_cases:
+            cases.append(("unknown obj_id", frame, unknown))
+    return cases
+
+
+def _check_bad_input(name: str, cls: type[Stage], stage: Stage, scene: ContractScene) -> int:
+    """Check 3: each bad input raises InputError; the number of cases."""
+    cases = _bad_input_cases(cls, stage, scene)
+    for label, bad_frame, upstream in cases:
         try:
             _call(stage, scene, frame=bad_frame, upstream=upstream)
         except InputError:
             continue
         raise AssertionError(f"{name}: {label}: expected InputError, got a result")
-    report.checks.append(f"bad input ({len(bad_cases)} cases)")
+    return len(cases)
 
-    # 4. undeclared inputs absent: a fresh instance each, so no cache hides a read
-    absent_cases = _absent_cases(frozenset(cls.requires), cls.consumes, scene)
-    for case in absent_cases:
+
+def _check_absent_inputs(
+    name: str, cls: type[Stage], params: Mapping[str, Any], seed: int, scene: ContractScene
+) -> int:
+    """Check 4: undeclared inputs absent, a fresh instance each so that no cache hides a read; the number of cases."""
+    cases = _absent_cases(frozenset(cls.requires), cls.consumes, scene)
+    for case in cases:
         try:
             _call(cls(params, seed=seed), case.scene)
         except Exception as err:
@@ -405,12 +328,20 @@ def check_contract(
                 f"{name}: reads {case.log[0]} without declaring {case.requirement!r} in requires "
                 f"(with {case.absent} that read raised, and the method caught it)"
             )
-    report.checks.append(f"undeclared inputs absent ({len(absent_cases)} cases)")
+    return len(cases)
 
-    # 5. determinism
+
+def _check_determinism(
+    name: str,
+    cls: type[Stage],
+    params: Mapping[str, Any],
+    seed: int,
+    scene: ContractScene,
+    stage: Stage,
+    outputs: list[Any],
+) -> None:
+    """Check 5: a second instance with the same seed, and a second call of ``stage``, reproduce ``outputs``."""
     again = cls(params, seed=seed)
     first, second, repeat = _canonical(outputs), _canonical(_call(again, scene)), _canonical(_call(stage, scene))
     assert first == second, f"{name}: two instances with seed {seed} gave different outputs"
     assert first == repeat, f"{name}: the same instance gave different outputs on a second call"
-    report.checks.append("determinism")
-    return report
