@@ -31,9 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from posekit.datasets import synth as synth_mod
 from posekit.datasets.bop import BopWriter
 from posekit.datasets.synth import DEPTH_SCALE_MM, Synthesizer, generate
+from posekit.datasets.synth import synthesizer as synth_mod
 from posekit.geometry.render import render_scene
 
 WIDTH, HEIGHT, OBJECTS = 640, 480, 5

@@ -374,6 +374,33 @@ def blinn_phong(
     highlight = np.zeros(n, dtype=np.float32)
     if n == 0:
         return np.zeros((0, 3), dtype=np.float32), highlight
+    lit, term = _light_terms(nrm, vw, ks, p, lights, highlight)
+    # colour sums: (N, lights) terms times the (lights, 3) colours, plus the ambient, in one
+    # cv2.transform each (light terms interleaved, padded to 3 or 4 channels)
+    colours = np.array([c for _, _, c, _ in lights], dtype=np.float64).reshape(-1, 3)
+    met = np.flatnonzero(metallic) if metallic is not None else np.zeros(0, dtype=np.int64)
+    irradiance = _mix(lit, colours, ambient, n)
+    rgb = irradiance
+    rgb *= alb
+    specular_rgb = _mix(term, colours, 0.0, n)
+    if len(met):
+        specular_rgb[met] *= alb[met] * np.float32(1.2) + np.float32(0.1)
+    rgb += specular_rgb
+    return rgb, np.clip(highlight, 0.0, 1.0, out=highlight)
+
+
+def _light_terms(
+    nrm: np.ndarray,
+    vw: np.ndarray,
+    ks: np.ndarray,
+    p: np.ndarray,
+    lights: list[tuple[np.ndarray, float, np.ndarray, np.ndarray | None]],
+    highlight: np.ndarray,
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per-light diffuse ``I max(0, n·l) s`` and specular ``I k_s (n·h)^p s`` terms (N,) float32.
+
+    ``highlight`` (N,) is raised in place to each light's ``k_s (n·h)^p s`` (before the intensity).
+    """
     nv = nrm[0] * vw[0]
     nv += nrm[1] * vw[1]
     nv += nrm[2] * vw[2]
@@ -407,18 +434,7 @@ def blinn_phong(
             spec *= np.float32(intensity)
             lit.append(ndl)
             term.append(spec)
-    # colour sums: (N, lights) terms times the (lights, 3) colours, plus the ambient, in one
-    # cv2.transform each (light terms interleaved, padded to 3 or 4 channels)
-    colours = np.array([c for _, _, c, _ in lights], dtype=np.float64).reshape(-1, 3)
-    met = np.flatnonzero(metallic) if metallic is not None else np.zeros(0, dtype=np.int64)
-    irradiance = _mix(lit, colours, ambient, n)
-    rgb = irradiance
-    rgb *= alb
-    specular_rgb = _mix(term, colours, 0.0, n)
-    if len(met):
-        specular_rgb[met] *= alb[met] * np.float32(1.2) + np.float32(0.1)
-    rgb += specular_rgb
-    return rgb, np.clip(highlight, 0.0, 1.0, out=highlight)
+    return lit, term
 
 
 def _mix(terms: list[np.ndarray], colours: np.ndarray, offset: float, n: int) -> np.ndarray:
