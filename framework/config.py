@@ -122,41 +122,45 @@ def _suggest(name: str, options: list[str]) -> str:
     return f"; did you mean {', '.join(close)}?" if close else f"; known: {', '.join(options) or 'none'}"
 
 
-def check_pipeline(
-    data: Any, registry: Registry, *, file: str = "<pipeline>"
-) -> tuple[PipelineSpec | None, list[ConfigError]]:
-    """Validate a parsed pipeline. Returns the spec (None when invalid) and every problem found."""
-    problems: list[ConfigError] = []
+class _Problems:
+    """Collects the :class:`ConfigError` s of one pipeline file, in the order they are found."""
 
-    def err(message: str, node: str = PIPELINE_NODE, fld: str | None = None) -> None:
-        problems.append(ConfigError(message, file=file, node=node, field=fld))
+    def __init__(self, file: str) -> None:
+        self.file = file
+        self.items: list[ConfigError] = []
 
-    if not isinstance(data, dict):
-        err(f"a pipeline must be a mapping with 'name' and 'nodes', got {type(data).__name__}")
-        return None, problems
+    def __call__(self, message: str, node: str = PIPELINE_NODE, fld: str | None = None) -> None:
+        self.items.append(ConfigError(message, file=self.file, node=node, field=fld))
 
-    # node-level structure first, so one bad node doesn't hide the others
-    raw_nodes = data.get("nodes")
+
+def _check_nodes(raw_nodes: Any, err: _Problems) -> dict[str, NodeConfig]:
+    """Each node's structure, one at a time, so that one bad node does not hide the others."""
     nodes: dict[str, NodeConfig] = {}
-    if isinstance(raw_nodes, dict):
-        for node_name, raw in raw_nodes.items():
-            node_name = str(node_name)
-            if not isinstance(raw, dict):
-                err(f"a node must be a mapping with 'uses', got {raw!r}", node_name, "uses")
-                continue
-            try:
-                nodes[node_name] = NodeConfig.model_validate(raw)
-            except ValidationError as verr:
-                for loc, msg, unknown in format_validation_error(verr):
-                    if unknown:
-                        msg = f"unknown key {loc!r} (allowed: {', '.join(NodeConfig.model_fields)})"
-                    err(msg, node_name, loc)
+    if not isinstance(raw_nodes, dict):
+        return nodes
+    for node_name, raw in raw_nodes.items():
+        node_name = str(node_name)
+        if not isinstance(raw, dict):
+            err(f"a node must be a mapping with 'uses', got {raw!r}", node_name, "uses")
+            continue
+        try:
+            nodes[node_name] = NodeConfig.model_validate(raw)
+        except ValidationError as verr:
+            for loc, msg, unknown in format_validation_error(verr):
+                if unknown:
+                    msg = f"unknown key {loc!r} (allowed: {', '.join(NodeConfig.model_fields)})"
+                err(msg, node_name, loc)
+    return nodes
+
+
+def _check_top(data: dict[str, Any], nodes: dict[str, NodeConfig], err: _Problems) -> PipelineConfig | None:
+    """The top-level fields (node problems are already reported per node)."""
+    raw_nodes = data.get("nodes")
     top = {k: v for k, v in data.items() if k != "nodes"}
     if "nodes" in data:
         top["nodes"] = {n: c.model_dump() for n, c in nodes.items()} if isinstance(raw_nodes, dict) else raw_nodes
-    config = None
     try:
-        config = PipelineConfig.model_validate(top)
+        return PipelineConfig.model_validate(top)
     except ValidationError as verr:
         for loc, msg, unknown in format_validation_error(verr):
             if loc.startswith("nodes.") and isinstance(raw_nodes, dict):
@@ -164,8 +168,23 @@ def check_pipeline(
             if unknown:
                 msg = f"unknown key {loc!r} (allowed: {', '.join(PipelineConfig.model_fields)})"
             err(msg, PIPELINE_NODE, loc)
+    return None
 
-    # methods and params
+
+def _check_params(node_name: str, node: NodeConfig, cls: type[Stage], err: _Problems) -> None:
+    try:
+        cls.Params.model_validate(node.params)
+    except ValidationError as verr:
+        for loc, msg, unknown in format_validation_error(verr):
+            if unknown:
+                known = ", ".join(cls.Params.model_fields) or "none"
+                value = node.params.get(loc.split(".")[0])
+                msg = f"unknown parameter of {node.uses} (got {value!r}; known: {known})"
+            err(msg, node_name, f"params.{loc}")
+
+
+def _check_methods(nodes: dict[str, NodeConfig], registry: Registry, err: _Problems) -> dict[str, type[Stage]]:
+    """Each node's method class (registered and importable), with its params checked."""
     classes: dict[str, type[Stage]] = {}
     for node_name, node in nodes.items():
         if node.uses not in registry.methods:
@@ -177,17 +196,12 @@ def check_pipeline(
             err(str(perr), node_name, "uses")
             continue
         classes[node_name] = cls
-        try:
-            cls.Params.model_validate(node.params)
-        except ValidationError as verr:
-            for loc, msg, unknown in format_validation_error(verr):
-                if unknown:
-                    known = ", ".join(cls.Params.model_fields) or "none"
-                    value = node.params.get(loc.split(".")[0])
-                    msg = f"unknown parameter of {node.uses} (got {value!r}; known: {known})"
-                err(msg, node_name, f"params.{loc}")
+        _check_params(node_name, node, cls, err)
+    return classes
 
-    # inputs, cycles and edge types
+
+def _check_graph(nodes: dict[str, NodeConfig], err: _Problems) -> list[str]:
+    """Unknown and self inputs, and cycles; returns the topological order of the acyclic part."""
     for node_name, node in nodes.items():
         for upstream in node.inputs:
             if upstream not in nodes:
@@ -197,74 +211,107 @@ def check_pipeline(
     order, cycle = _toposort({n: [u for u in c.inputs if u in nodes] for n, c in nodes.items()})
     if cycle:
         err(f"cycle {' -> '.join(cycle)}", cycle[0], "inputs")
+    return order
+
+
+def _node_output(
+    node_name: str,
+    node: NodeConfig,
+    cls: type[Stage],
+    produces: dict[str, str],
+    nodes: dict[str, NodeConfig],
+    err: _Problems,
+) -> str | None:
+    """The kind a node produces given its inputs' kinds, or None when its edges do not fit."""
+    kinds = {u: produces.get(u) for u in node.inputs}
+    known_kinds = {k for k in kinds.values() if k is not None}
+    if cls.consumes is None:
+        if node.inputs:
+            err(f"{node.uses} is a {cls.kind} and reads only the frame; it takes no inputs", node_name, "inputs")
+        return cls.produces
+    if not node.inputs:
+        err(f"{node.uses} consumes {cls.consumes}; give it inputs", node_name, "inputs")
+        return None
+    if cls.consumes == "any":  # selector: all inputs of one type, which it then produces
+        if len(known_kinds) > 1:
+            err(f"a selector's inputs must all be of one type, got {kinds}", node_name, "inputs")
+            return None
+        return known_kinds.pop() if known_kinds else None
+    for upstream, kind in kinds.items():
+        if kind is not None and kind != cls.consumes:
+            err(
+                f"{node.uses} consumes {cls.consumes}, but {upstream!r} ({nodes[upstream].uses}) produces {kind}",
+                node_name,
+                "inputs",
+            )
+    return cls.produces
+
+
+def _check_edges(
+    order: list[str], nodes: dict[str, NodeConfig], classes: dict[str, type[Stage]], err: _Problems
+) -> dict[str, str]:
+    """Node name -> the kind it produces, checking every edge's types in topological order."""
     produces: dict[str, str] = {}
     for node_name in order:
         cls = classes.get(node_name)
         if cls is None:
             continue
-        node = nodes[node_name]
-        kinds = {u: produces.get(u) for u in node.inputs}
-        known_kinds = {k for k in kinds.values() if k is not None}
-        if cls.consumes is None:
-            if node.inputs:
-                err(
-                    f"{node.uses} is a {cls.kind} and reads only the frame; it takes no inputs",
-                    node_name,
-                    "inputs",
-                )
-            produces[node_name] = cls.produces
-            continue
-        if not node.inputs:
-            err(f"{node.uses} consumes {cls.consumes}; give it inputs", node_name, "inputs")
-            continue
-        if cls.consumes == "any":  # selector: all inputs of one type, which it then produces
-            if len(known_kinds) > 1:
-                err(f"a selector's inputs must all be of one type, got {kinds}", node_name, "inputs")
-            elif known_kinds:
-                produces[node_name] = known_kinds.pop()
-            continue
-        for upstream, kind in kinds.items():
-            if kind is not None and kind != cls.consumes:
-                err(
-                    f"{node.uses} consumes {cls.consumes}, but {upstream!r} ({nodes[upstream].uses}) produces {kind}",
-                    node_name,
-                    "inputs",
-                )
-        produces[node_name] = cls.produces
+        kind = _node_output(node_name, nodes[node_name], cls, produces, nodes, err)
+        if kind is not None:
+            produces[node_name] = kind
+    return produces
 
+
+def _choose_outputs(
+    config: PipelineConfig,
+    nodes: dict[str, NodeConfig],
+    order: list[str],
+    produces: dict[str, str],
+    err: _Problems,
+) -> dict[str, str | None]:
+    """The node giving the pipeline's detections, poses and grasps: as chosen, or the unique sink."""
     outputs: dict[str, str | None] = {}
-    if config is not None and not problems:
-        for kind in ("detections", "poses", "grasps"):
-            chosen = getattr(config.outputs, kind)
-            if chosen is not None:
-                if chosen not in nodes:
-                    err(
-                        f"unknown node {chosen!r}{_suggest(chosen, sorted(nodes))}",
-                        PIPELINE_NODE,
-                        f"outputs.{kind}",
-                    )
-                elif produces.get(chosen) != kind:
-                    err(
-                        f"node {chosen!r} produces {produces.get(chosen)}, not {kind}",
-                        PIPELINE_NODE,
-                        f"outputs.{kind}",
-                    )
-                outputs[kind] = chosen
-                continue
-            candidates = [n for n in order if produces.get(n) == kind]
-            consumed = {u for n in candidates for u in nodes[n].inputs}
-            sinks = [n for n in candidates if n not in consumed]
-            if len(sinks) > 1:
-                err(
-                    f"several nodes produce final {kind} ({', '.join(sinks)}); choose one with outputs.{kind}",
-                    PIPELINE_NODE,
-                    f"outputs.{kind}",
-                )
-            outputs[kind] = sinks[0] if sinks else None
+    for kind in ("detections", "poses", "grasps"):
+        chosen = getattr(config.outputs, kind)
+        if chosen is not None:
+            if chosen not in nodes:
+                err(f"unknown node {chosen!r}{_suggest(chosen, sorted(nodes))}", PIPELINE_NODE, f"outputs.{kind}")
+            elif produces.get(chosen) != kind:
+                err(f"node {chosen!r} produces {produces.get(chosen)}, not {kind}", PIPELINE_NODE, f"outputs.{kind}")
+            outputs[kind] = chosen
+            continue
+        candidates = [n for n in order if produces.get(n) == kind]
+        consumed = {u for n in candidates for u in nodes[n].inputs}
+        sinks = [n for n in candidates if n not in consumed]
+        if len(sinks) > 1:
+            err(
+                f"several nodes produce final {kind} ({', '.join(sinks)}); choose one with outputs.{kind}",
+                PIPELINE_NODE,
+                f"outputs.{kind}",
+            )
+        outputs[kind] = sinks[0] if sinks else None
+    return outputs
 
-    if problems or config is None:
-        return None, problems
-    return PipelineSpec(config, file, order, classes, produces, outputs), problems
+
+def check_pipeline(
+    data: Any, registry: Registry, *, file: str = "<pipeline>"
+) -> tuple[PipelineSpec | None, list[ConfigError]]:
+    """Validate a parsed pipeline. Returns the spec (None when invalid) and every problem found."""
+    err = _Problems(file)
+    if not isinstance(data, dict):
+        err(f"a pipeline must be a mapping with 'name' and 'nodes', got {type(data).__name__}")
+        return None, err.items
+    nodes = _check_nodes(data.get("nodes"), err)
+    config = _check_top(data, nodes, err)
+    classes = _check_methods(nodes, registry, err)
+    order = _check_graph(nodes, err)
+    produces = _check_edges(order, nodes, classes, err)
+    outputs: dict[str, str | None] = {}
+    if config is not None and not err.items:
+        outputs = _choose_outputs(config, nodes, order, produces, err)
+    if err.items or config is None:
+        return None, err.items
+    return PipelineSpec(config, file, order, classes, produces, outputs), err.items
 
 
 def _toposort(deps: dict[str, list[str]]) -> tuple[list[str], list[str]]:

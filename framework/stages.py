@@ -131,45 +131,9 @@ class Stage:
         """Raise InputError when ``frame``/``models``/``upstream`` do not meet ``requires``."""
         if not isinstance(frame, Frame):
             raise InputError(f"{cls.__name__}: frame: expected a posekit Frame, got {type(frame).__name__}")
-        need = cls.requires
-        fid = frame.frame_id
-        if "rgb" in need and frame.rgb is None:
-            raise InputError(f"{cls.__name__}: frame {fid}: rgb: this method needs an RGB image, got None")
-        if "depth" in need:
-            if frame.depth is None:
-                raise InputError(f"{cls.__name__}: frame {fid}: depth: this method needs depth, got None")
-            if not frame.has_valid_depth:
-                raise InputError(f"{cls.__name__}: frame {fid}: depth: no valid pixel (all zero, NaN or inf)")
-        if "extrinsics" in need and frame.base_from_cam is None:
-            raise InputError(f"{cls.__name__}: frame {fid}: base_from_cam: this method needs extrinsics")
-        if "gt" in need and frame.gt is None:
-            raise InputError(f"{cls.__name__}: frame {fid}: gt: this oracle needs ground truth, got None")
-        if "mesh" in need and not models:
-            raise InputError(f"{cls.__name__}: models: this method needs object models, got none")
-        for model_id, model in models.items():
-            if not isinstance(model, ObjectModel):
-                raise InputError(f"{cls.__name__}: models[{model_id}]: expected ObjectModel, got {model!r}")
-        if "keypoints" in need:
-            missing = [m.obj_id for m in models.values() if "keypoints" not in m.annotations]
-            if missing:
-                raise InputError(
-                    f"{cls.__name__}: models {missing}: annotations.keypoints: this method needs "
-                    "keypoints in models_info (key 'posekit')"
-                )
-        want_type = {"detections": Detection, "poses": PoseHypothesis}.get(cls.consumes or "")
-        for i, item in enumerate(upstream):
-            if want_type is not None and not isinstance(item, want_type):
-                raise InputError(f"{cls.__name__}: input {i}: expected {want_type.__name__}, got {type(item).__name__}")
-            obj_id = getattr(item, "obj_id", None)
-            if "mesh" in need and obj_id is not None and obj_id not in models:
-                raise InputError(f"{cls.__name__}: input {i}: obj_id {obj_id} has no model (models: {sorted(models)})")
-            if "mask" in need and isinstance(item, Detection) and item.mask is None:
-                raise InputError(f"{cls.__name__}: input {i}: mask: this method needs detection masks")
-            mask = getattr(item, "mask", None)
-            if mask is not None and mask.shape != frame.shape:
-                raise InputError(
-                    f"{cls.__name__}: input {i}: mask shape {mask.shape} does not match frame {frame.shape}"
-                )
+        _check_frame(cls.__name__, frame, cls.requires)
+        _check_models(cls.__name__, models, cls.requires)
+        _check_upstream(cls.__name__, frame, models, upstream, cls.requires, cls.consumes)
 
     @classmethod
     def check_outputs(cls, result: Any) -> list[Any]:
@@ -204,6 +168,56 @@ class Stage:
     def describe(self) -> dict[str, Any]:
         """Effective params as a JSON-serialisable dict."""
         return self.params.model_dump(mode="json")
+
+
+def _check_frame(name: str, frame: Frame, need: frozenset[str]) -> None:
+    """The frame's rgb, depth, extrinsics and ground truth, as far as ``need`` asks for them."""
+    fid = frame.frame_id
+    if "rgb" in need and frame.rgb is None:
+        raise InputError(f"{name}: frame {fid}: rgb: this method needs an RGB image, got None")
+    if "depth" in need:
+        if frame.depth is None:
+            raise InputError(f"{name}: frame {fid}: depth: this method needs depth, got None")
+        if not frame.has_valid_depth:
+            raise InputError(f"{name}: frame {fid}: depth: no valid pixel (all zero, NaN or inf)")
+    if "extrinsics" in need and frame.base_from_cam is None:
+        raise InputError(f"{name}: frame {fid}: base_from_cam: this method needs extrinsics")
+    if "gt" in need and frame.gt is None:
+        raise InputError(f"{name}: frame {fid}: gt: this oracle needs ground truth, got None")
+
+
+def _check_models(name: str, models: Models, need: frozenset[str]) -> None:
+    """The models' types, and their meshes and keypoint annotations when ``need`` asks for them."""
+    if "mesh" in need and not models:
+        raise InputError(f"{name}: models: this method needs object models, got none")
+    for model_id, model in models.items():
+        if not isinstance(model, ObjectModel):
+            raise InputError(f"{name}: models[{model_id}]: expected ObjectModel, got {model!r}")
+    if "keypoints" in need:
+        missing = [m.obj_id for m in models.values() if "keypoints" not in m.annotations]
+        if missing:
+            raise InputError(
+                f"{name}: models {missing}: annotations.keypoints: this method needs "
+                "keypoints in models_info (key 'posekit')"
+            )
+
+
+def _check_upstream(
+    name: str, frame: Frame, models: Models, upstream: Sequence[Any], need: frozenset[str], consumes: str | None
+) -> None:
+    """Each upstream item's type, model, mask and mask shape."""
+    want_type = {"detections": Detection, "poses": PoseHypothesis}.get(consumes or "")
+    for i, item in enumerate(upstream):
+        if want_type is not None and not isinstance(item, want_type):
+            raise InputError(f"{name}: input {i}: expected {want_type.__name__}, got {type(item).__name__}")
+        obj_id = getattr(item, "obj_id", None)
+        if "mesh" in need and obj_id is not None and obj_id not in models:
+            raise InputError(f"{name}: input {i}: obj_id {obj_id} has no model (models: {sorted(models)})")
+        if "mask" in need and isinstance(item, Detection) and item.mask is None:
+            raise InputError(f"{name}: input {i}: mask: this method needs detection masks")
+        mask = getattr(item, "mask", None)
+        if mask is not None and mask.shape != frame.shape:
+            raise InputError(f"{name}: input {i}: mask shape {mask.shape} does not match frame {frame.shape}")
 
 
 def _checked(impl: Callable[..., Any], upstream_arg: str | None) -> Callable[..., Any]:

@@ -1,24 +1,10 @@
 """Denavit–Hartenberg forward kinematics of serial arms, with the paper-002 Stäubli TX2-60L.
 
-Paper 002 §2 models the 6-DoF Stäubli TX2-60L with a DH table (Table 1) and composes the six
-link transforms into the base-to-end-effector pose ``T_6^0`` (eq. 2), from which it states the
-flange position (eq. 3) and roll-pitch-yaw angles (eq. 4).
-
-Two conventions are supported, because the paper names one and tabulates the other:
-
-- ``"standard"`` (Denavit–Hartenberg 1955, Spong): ``T_i = Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i)``;
-- ``"modified"`` (Craig 1986): ``T_i = Rx(α_{i-1}) Tx(a_{i-1}) Rz(θ_i) Tz(d_i)``; row ``i`` of the
-  table then holds ``α_{i-1}, a_{i-1}, d_i, θ_i``.
-
-The paper says "standard DH" and prints the standard link matrix (eq. 1), but its Table 1 is
-laid out in the modified convention (α_1 = 0 and a_3 on row 3 would make joints 1 and 2 parallel
-in the standard one), and only the modified reading reproduces its own closed-form eqs. (3)–(4):
-``tests/geometry/test_kinematics.py`` checks p_x, p_y, p_z, r_11 and r_21 of the paper against
-:data:`TX2_60L`. The minus signs of Table 1 are lost in the paper's text; the signs used here are
-the only ones (of the 16 combinations) that reproduce eq. (3).
-
-Joint angles are radians, lengths metres. ``forward_kinematics`` takes one joint vector (n,) or
-a batch (B, n) and loops only over the n links, never over the batch.
+Paper 002 §2 (Table 1, eqs. 1–4). Two conventions: ``"standard"`` (Spong:
+``T_i = Rz(θ_i) Tz(d_i) Tx(a_i) Rx(α_i)``) and ``"modified"`` (Craig:
+``T_i = Rx(α_{i-1}) Tx(a_{i-1}) Rz(θ_i) Tz(d_i)``); the paper's table reads in the modified one
+(why: ``docs/methods/calibration.md``). Joint angles in radians, lengths in metres; one joint
+vector (n,) or a batch (B, n), looping only over the n links.
 """
 
 from __future__ import annotations
@@ -200,19 +186,5 @@ TX2_60L = DHTable.from_arrays(
     convention="modified",
     name="TX2_60L",
 )
-"""Stäubli TX2-60L, paper 002 Table 1 in the modified (Craig) convention.
-
-From the paper: the layout of Table 1 (α_{i-1} and a_{i-1} on row i; α = 0, ±π/2, 0, ±π/2,
-±π/2, ±π/2), a_3 = 0.4 m (Craig's a_2, between axes 2 and 3; eq. 3 calls it a_2), d_3 = 0.02 m,
-d_4 = 0.45 m, d_6 = 0.07 m, no θ offsets, base frame {B} at the shoulder (d_1 = 0).
-
-Recovered, not printed: the signs of the twists, (0, -π/2, 0, +π/2, -π/2, +π/2), the only ones
-that reproduce the paper's eq. (3) (the text lost its minus signs).
-
-At q = 0 the upper arm points along base +x and the forearm up: the flange is at
-(0.400, 0.020, 0.520) m with the base orientation; q = (0, -π/2, π/2, 0, 0, 0) is the arm
-upright, flange at (0, 0.020, 0.920) m. If the controller's joint zero is the upright arm, its
-angles need θ offsets (-π/2, +π/2 on joints 2 and 3); the paper does not state them and they are
-not assumed here, nor is a tool offset beyond the flange (the gripper of Fig. 2b is not
-dimensioned): build a :class:`DHTable` with ``theta_offset_rad`` / ``flange_from_tool`` for that.
-"""
+"""Stäubli TX2-60L, paper 002 Table 1 in the modified (Craig) convention, twist signs recovered from
+eq. (3); no θ offsets and no tool offset beyond the flange (see ``docs/methods/calibration.md``)."""

@@ -1,23 +1,11 @@
 """CPU renderer on Open3D's ``RaycastingScene`` (headless, no GPU, no OpenGL context).
 
 Rays leave the camera centre through pixel centres (see :mod:`posekit.geometry.camera`) with
-direction ``(x/z, y/z, 1)``, so the hit distance Embree returns *is* the z-depth. Outputs:
-
-* depth: (H, W) float32 z-depth in metres, 0 where the ray misses;
-* normals: (H, W, 3) float32 camera-frame unit normals turned to face the camera, 0 on a miss;
-* instance: (H, W) int32 index into the rendered instances, -1 for background meshes and misses;
-* face: (H, W) int64 triangle index within the mesh that was hit, -1 on a miss;
-* uv (on request): (H, W, 2) float32 barycentric coordinates of the hit within that triangle.
-
-:class:`ModelRenderer` keeps one ``RaycastingScene`` per :class:`ObjectModel` (its BVH is built
-once) and renders a pose by moving the *rays* into the object frame (``o = -Rᵀt``,
-``d_obj = Rᵀ d_cam``) instead of moving the mesh and rebuilding the scene. Rotations keep the
-direction's length, so the hit distance is still the camera z-depth. Only the pixels inside the
-projection of the model's bounding box are cast (a conservative bound when the whole box is in
-front of the camera), which makes small objects far cheaper than a full frame.
-
-Scenes (several instances) are rendered per instance and merged with a z-buffer; this gives each
-instance's full, unoccluded mask as a by-product (BOP ``visib_fract``).
+direction ``(x/z, y/z, 1)``, so the hit distance Embree returns *is* the z-depth.
+:class:`ModelRenderer` builds one BVH per model and renders a pose by moving the rays into the
+object frame (``o = -Rᵀt``, ``d_obj = Rᵀ d_cam``; rotations keep the z-depth), casting only inside
+the projected bounding box. Scenes of several instances are merged with a z-buffer, which also
+gives each instance's unoccluded mask (BOP ``visib_fract``). Outputs: :class:`RenderOutput`.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Rigid transforms (SE(3)) and rotations (SO(3)) as plain numpy functions.
 
-Conventions (see DESIGN.md): a 4×4 ``dst_from_src`` maps points of frame ``src`` into frame
+Conventions: a 4×4 ``dst_from_src`` maps points of frame ``src`` into frame
 ``dst``, ``x_dst = R @ x_src + t``. Angles are radians unless a name says ``_deg``. Every function
 accepts a single transform or a batch with leading dimensions, as its docstring states, and none
 loops over elements in Python.

@@ -1,20 +1,9 @@
 """2-D detection metrics: box IoU, TP/FP/FN at IoU thresholds, average precision.
 
-Conventions:
-
-- Boxes are ``xyxy`` in pixels with continuous coordinates: the area of ``(x0, y0, x1, y1)`` is
-  ``(x1 - x0) * (y1 - y0)`` (no "+1" as in the old PASCAL devkit).
-- A detection matches a GT box of the same class when ``IoU >= threshold`` (COCO's convention;
-  paper 004 counts a detection correct at "≥ 90 % overlap", hence the default thresholds 0.5 and
-  0.9).
-- Matching is greedy per image and class: detections in decreasing score order (stable on ties)
-  each take the still unmatched GT box with the highest IoU at or above the threshold. Unmatched
-  detections are false positives, unmatched GT boxes false negatives.
-- AP is the area under the precision/recall curve with **all-point interpolation** (PASCAL VOC
-  2010 onwards, and bop_toolkit's ``score.calc_ap`` without ``coco_interpolation``): precision is
-  made monotonically decreasing from the right and integrated exactly over every recall step.
-  ``interpolation="coco101"`` gives COCO's mean over the 101 recall points 0, 0.01, ..., 1
-  instead. Detections are ranked by score across all images.
+Boxes are ``xyxy`` in pixels (continuous coordinates, no "+1"). A detection matches a GT box of
+its class at ``IoU >= threshold`` (defaults 0.5 and 0.9, paper 004), greedily by decreasing score;
+AP uses all-point interpolation (bop_toolkit's ``score.calc_ap``) or COCO's 101 points
+(``interpolation="coco101"``). Details: ``docs/methods/metrics.md``.
 """
 
 from __future__ import annotations

@@ -1,27 +1,8 @@
 """Grasp outcome: would the planned grasp work on the *real* object (GT pose and mesh)?
 
-No physics engine: the checks are geometric, on points sampled from the GT-posed mesh.
-
-**Parallel gripper** (:class:`ParallelGripper`). In the gripper frame (+z approach, +x closing,
-tool centre point at the origin) the fingers are boxes ``finger_thickness`` thick, ``finger_breadth``
-wide (y) and ``finger_depth`` long (z, centred on the TCP), opened to ``grasp.width``:
-
-- *contact*: object points lie between the fingers (|y| ≤ breadth/2, |z| ≤ depth/2); the object's
-  extent along x there is the closing width, which must be at least ``min_closing_m`` and fit
-  inside the planned opening (and the gripper's maximum);
-- *approach collision*: no object point inside the volume the open fingers sweep from the
-  pre-grasp pose to the grasp, nor inside the palm behind them;
-- *support collision*: no corner of the fingers or the palm below the support plane (the plane
-  through the object's lowest point along gravity, minus ``support_tolerance_m``).
-
-**Suction** (:class:`SuctionCup`): the cup, of radius ``radius_m``, lands on the first surface
-along the approach; that patch must be flat (all points within ``flatness_m`` of its plane), its
-normal within ``max_normal_angle_deg`` of the approach, and within ``max_offset_m`` of the TCP.
-
-**Placement** (paper 002's slot, 2 mm wider than the plate): placing with the estimated pose
-moves every footprint corner by ``inv(cam_from_obj_est) @ cam_from_obj_gt``; the placement
-succeeds when no corner moves more than half the clearance along the slot's x or y axis — for
-the best of the object's symmetric poses (a symmetric part fits in any of them).
+Geometric checks on points sampled from the GT-posed mesh, no physics: a parallel gripper's
+contact and its approach and support collisions, a suction cup's flat patch facing the approach,
+and placement in a slot (paper 002). The gripper model: ``docs/methods/metrics.md``.
 """
 
 from __future__ import annotations

@@ -588,17 +588,9 @@ def vsd(
 ) -> np.ndarray:
     """Visible Surface Discrepancy (Hodaň et al.), as bop_toolkit's ``pose_error.vsd``.
 
-    With ``K`` the three depth maps are converted to distance images first, exactly as
-    bop_toolkit does; without it the z-depths are compared directly (an approximation that differs
-    from bop_toolkit's value by the ray obliquity, well under 1 % near the optical axis).
-
-    Visibility masks ("bop19" mode of bop_toolkit's visibility.py): the GT model is visible where
-    ``d_gt > 0`` and (``d_gt - d_test <= delta`` or the test depth is missing); the estimate is
-    visible where ``d_est > 0`` and (``d_est - d_test <= delta`` or test depth missing), or where
-    ``d_est > 0`` and the GT is visible. With ``U`` the union and ``I`` the intersection of the two
-    masks and ``D = |d_gt - d_est|`` on ``I`` (divided by ``diameter`` when
-    ``normalized_by_diameter``), ``e(τ) = (#{D >= τ} + |U \\ I|) / |U|`` for the step cost
-    (``Σ min(D / τ, 1)`` in place of ``#{D >= τ}`` for "tlinear"), and 1 when ``U`` is empty.
+    ``e(τ) = (#{D >= τ} + |U \\ I|) / |U|`` over the union ``U`` and intersection ``I`` of the GT and
+    estimate visibility masks ("bop19" mode), 1 when ``U`` is empty; definitions and the effect of
+    ``K`` (distance images, as bop_toolkit, instead of z-depths): ``docs/methods/metrics.md``.
 
     Args:
         depth_est: (H, W) or (B, H, W) rendered depth of the model in the estimated pose(s), metres,
@@ -619,6 +611,20 @@ def vsd(
     d_est = _clean_depth("depth_est", depth_est)
     d_gt = _clean_depth("depth_gt", depth_gt)
     d_test = _clean_depth("depth_test", depth_test)
+    tau_arr = _check_vsd_args(d_est, d_gt, d_test, diameter, taus, cost_type)
+    batched = d_est.ndim == 3
+    if not batched:
+        d_est = d_est[None]
+    if K is not None:
+        d_est, d_gt, d_test = (depth_to_distance(d, K) for d in (d_est, d_gt, d_test))
+    errors = _vsd_errors(d_est, d_gt, d_test, diameter, delta, tau_arr, normalized_by_diameter, cost_type)
+    return errors if batched else errors[0]
+
+
+def _check_vsd_args(
+    d_est: np.ndarray, d_gt: np.ndarray, d_test: np.ndarray, diameter: float, taus: Sequence[float], cost_type: str
+) -> np.ndarray:
+    """(T,) the tolerances as float64, after checking the depth shapes, diameter and cost type."""
     if d_gt.ndim != 2 or d_test.ndim != 2 or d_est.ndim not in (2, 3):
         raise InputError(
             f"vsd: expected depth_gt and depth_test (H, W) and depth_est (H, W) or (B, H, W), got "
@@ -633,12 +639,20 @@ def vsd(
     tau_arr = np.asarray(list(taus), dtype=np.float64).reshape(-1)
     if tau_arr.size == 0 or np.any(tau_arr <= 0):
         raise InputError(f"vsd: taus must be positive, got {tau_arr.tolist()}")
-    batched = d_est.ndim == 3
-    if not batched:
-        d_est = d_est[None]
-    if K is not None:
-        d_est, d_gt, d_test = (depth_to_distance(d, K) for d in (d_est, d_gt, d_test))
+    return tau_arr
 
+
+def _vsd_errors(
+    d_est: np.ndarray,
+    d_gt: np.ndarray,
+    d_test: np.ndarray,
+    diameter: float,
+    delta: float,
+    tau_arr: np.ndarray,
+    normalized_by_diameter: bool,
+    cost_type: str,
+) -> np.ndarray:
+    """(B, T) VSD of d_est (B, H, W) against d_gt (H, W) over d_test (H, W), for each τ of tau_arr (T,)."""
     visib_gt = _visib_mask(d_test, d_gt, delta)  # (H, W)
     visib_est = _visib_mask(d_test[None], d_est, delta) | (visib_gt[None] & (d_est > 0))  # (B, H, W)
     inter = visib_gt[None] & visib_est
@@ -657,7 +671,7 @@ def vsd(
     with np.errstate(invalid="ignore", divide="ignore"):
         errors = (costs + n_comp[:, None]) / n_union[:, None]
     errors[n_union == 0] = 1.0
-    return errors if batched else errors[0]
+    return errors
 
 
 def overlapping_sphere_projections(radius: float, t_a: Any, t_b: Any) -> bool:

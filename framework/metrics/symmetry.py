@@ -1,18 +1,9 @@
 """Symmetry transformations of object models, discretised as the BOP toolkit does.
 
-This follows ``bop_toolkit_lib.misc.get_symmetry_transformations``:
-
-- the set starts with the identity, followed by the discrete symmetries of the model;
-- every continuous symmetry (an axis through ``offset``) is discretised into
-  ``n = ceil(pi / max_sym_disc_step)`` rotations by ``i * 2 pi / n``, ``i = 0 .. n-1``. A vertex at
-  distance ``r <= diameter / 2`` from the axis then moves by at most ``2 pi r / n <= pi d / n <=
-  max_sym_disc_step * d`` between consecutive rotations;
-- when there are continuous symmetries, every discrete symmetry (identity included) is composed
-  with every discretised continuous rotation: ``S = S_cont @ S_disc``. Several continuous axes are
-  *concatenated* (as in BOP), not multiplied into a group.
-
-All transforms are ``obj_from_obj`` 4×4 matrices in metres: a GT pose ``cam_from_obj`` is
-equivalent to ``cam_from_obj @ S`` for every ``S`` returned here.
+As ``bop_toolkit_lib.misc.get_symmetry_transformations``: the identity, the discrete symmetries,
+and each continuous axis discretised into ``ceil(pi / max_sym_disc_step)`` rotations composed with
+every discrete one (``docs/methods/metrics.md``). All are ``obj_from_obj`` 4×4 matrices in metres:
+a GT pose ``cam_from_obj`` is equivalent to ``cam_from_obj @ S`` for every ``S`` returned here.
 """
 
 from __future__ import annotations

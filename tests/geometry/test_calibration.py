@@ -384,3 +384,18 @@ def test_robot_pose_csv_saved_with_a_byte_order_mark(tmp_path) -> None:
     (pose,) = read_robot_poses(path).values()
     np.testing.assert_allclose(pose[:3, 3], [0.1, 0.2, 0.3])
     np.testing.assert_allclose(pose[:3, 0], [0.0, 1.0, 0.0], atol=1e-12)  # rz = 90°: x turns to y
+
+
+def test_package_re_exports_the_names_of_its_modules() -> None:
+    import importlib
+
+    import posekit.geometry.calibration as calibration
+
+    owners = {}
+    for sub in ("board", "files", "hand_eye", "refine", "session", "simulate"):
+        module = importlib.import_module(f"posekit.geometry.calibration.{sub}")
+        for name in module.__all__:
+            assert name not in owners, f"{name} is exported by both {owners.get(name)} and {sub}"
+            owners[name] = sub
+            assert getattr(calibration, name) is getattr(module, name)
+    assert set(calibration.__all__) == set(owners)
