@@ -1,4 +1,4 @@
-"""Shared helpers of the paper-000 experiments (Table II, Fig. 8, repeat success; posekit issue 5).
+"""Shared helpers of the paper-000 experiments (Table II, Fig. 8, repeat success).
 
 Paper 000 (Foussereau et al., §IV-B) tests its pose module on one noodle cup seen in six views
 (Fig. 7, Table II) and compares the Fibonacci and Randomized multi-starts by the centroid error
@@ -34,7 +34,7 @@ from posekit.datasets.synth import resting_poses
 from posekit.geometry import se3
 from posekit.geometry.render import render_scene
 from posekit.metrics.pose_errors import adi, centroid_error, re_deg
-from posekit.plugins.refiners.projective_icp import ModelSampleCache, ProjectiveIcpParams, score_poses
+from posekit.registration import ModelSampleCache, ProjectiveIcpSettings, score_poses
 from posekit.types import Detection, Frame, FrameId, GroundTruthInstance, ObjectModel
 
 __all__ = [
@@ -248,7 +248,7 @@ def pose_errors(model: ObjectModel, cam_from_obj_est: np.ndarray, cam_from_obj_g
     return PoseErrors(adds, re, cen * 1e3, along * 1e3)
 
 
-_SCORE_SAMPLES = ModelSampleCache(0, ProjectiveIcpParams().n_model_points)
+_SCORE_SAMPLES = ModelSampleCache(0, ProjectiveIcpSettings().n_model_points)
 
 
 def fit_quality(frame: Frame, model: ObjectModel, cam_from_obj: np.ndarray) -> dict[str, float]:

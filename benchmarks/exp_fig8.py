@@ -55,7 +55,7 @@ from _paper000_common import (
 from posekit.metrics.pose_errors import centroid_error
 from posekit.plugins.estimators.bbox_center import BBoxCenterEstimator
 from posekit.plugins.refiners.multistart_icp import MultiStartICP, _best, select_start, start_poses
-from posekit.plugins.refiners.projective_icp import IcpBatchResult, projective_icp_batch
+from posekit.registration import IcpBatchResult, projective_icp_batch
 from posekit.types import ObjectModel, PoseHypothesis
 
 RESULTS = Path(__file__).resolve().parent / "results"

@@ -1,18 +1,10 @@
 """KISS-ICP peer (Vizzo et al. 2023): point-to-point ICP with a robust kernel on a voxel hash map.
 
-A peer of paper 000's projective ICP for the comparison harness, run alone or inside
-``refiners.multistart_icp`` from the same starts, through kiss-icp's own pieces
-(``kiss_icp.mapping.VoxelHashMap``, ``kiss_icp.registration.Registration.align_points_to_map``,
-``kiss_icp.voxelization.voxel_down_sample``). The map is the model's surface samples in the
-object frame (built once per model and kept); the registered points are the depth pixels of the
-detection region back-projected into the camera frame and voxel-downsampled, as KISS-ICP does
-with a scan; the initial guess is ``obj_from_cam`` and the returned pose is inverted.
-
-KISS-ICP's data association looks only at the neighbouring voxels, so its capture range follows
-the voxel size (DESIGN.md): the defaults derive the voxel from the model diameter and the
-correspondence distance and kernel from the voxel. It returns only the pose; the fit is scored
-with the projective e and inlier ratio of paper 000 eq. (3), like every ICP refiner here.
-Registration runs single-threaded so that the same seed gives the same numbers.
+A peer of paper 000's projective ICP for the comparison harness, alone or inside
+``refiners.multistart_icp``, through kiss-icp's ``VoxelHashMap`` and ``Registration``: the map is
+the model's samples, the registered points the voxel-downsampled scene region, the voxel size a
+fraction of the model diameter. Fits are scored by the projective e of paper 000 eq. (3); notes in
+``docs/methods/000.md``.
 """
 
 from __future__ import annotations
@@ -24,18 +16,16 @@ import numpy as np
 from pydantic import Field
 
 from posekit.geometry.se3 import invert
-from posekit.plugins.refiners.point_to_point_icp import (
-    RegionParams,
+from posekit.registration import (
+    ModelSampleCache,
+    ProjectiveIcpSettings,
+    RegionSettings,
+    diagnostics_from,
     group_by_region,
     scene_region_points,
-    with_iterations,
-)
-from posekit.plugins.refiners.projective_icp import (
-    ModelSampleCache,
-    ProjectiveIcpParams,
-    diagnostics_from,
     score_poses,
     unchanged_hypothesis,
+    with_iterations,
 )
 from posekit.stages import Models, Refiner, StageParams
 from posekit.types import Frame, ObjectModel, PoseHypothesis
@@ -43,7 +33,7 @@ from posekit.types import Frame, ObjectModel, PoseHypothesis
 __all__ = ["KissICP", "KissIcpParams"]
 
 
-class KissIcpParams(RegionParams):
+class KissIcpParams(StageParams, RegionSettings):
     """Parameters of the KISS-ICP peer (kiss-icp's defaults where they carry over)."""
 
     voxel_fraction: float = Field(
@@ -78,7 +68,7 @@ class KissICP(Refiner):
         self._samples = ModelSampleCache(self.seed, self.params.n_model_points)
         self._maps: weakref.WeakKeyDictionary[ObjectModel, tuple[Any, float]] = weakref.WeakKeyDictionary()
         self._registration: Any = None
-        self.score_params = ProjectiveIcpParams()
+        self.score_params = ProjectiveIcpSettings()
 
     def voxel_size(self, model: ObjectModel) -> float:
         """The map voxel size for ``model``, metres."""

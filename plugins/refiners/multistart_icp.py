@@ -1,47 +1,10 @@
 """Fibonacci / randomised multi-start around any ICP refiner (paper 000, §III-B, eq. 3–5).
 
-Paper 000 runs its projective ICP once from the detector's pose; when the normalised error e of
-eq. (3) stays above ``Δe = 1e-6`` it re-runs the ICP from N orientations at the same position and
-keeps the pose with the lowest e. The orientations are either random ("Randomized Multi-Start")
-or a spherical Fibonacci point set (eq. 4–5, ``posekit.geometry.sphere.fibonacci_sphere``), each
-direction w giving the orientation of the object's axis, "and for objects with no symmetry a
-final uniform rotation around w" (here ``roll_samples`` rolls per direction, evenly spaced with
-one seeded random offset per direction). The paper settles on Fibonacci with N = 24.
-
-**Start count.** The paper's objects are near-cylinders: the direction of the axis is all that
-matters, and 24 directions cover the sphere to ~25°. An object without a symmetry axis needs the
-roll as well, and 24 rotations leave gaps of up to ~90° in SO(3) (89° measured), wider than the
-ICP's basin; so by default such objects get ``n × roll_samples = 24 × 4 = 96`` starts (every
-rotation within ~49° of one), while a model with a continuous symmetry axis (``ObjectModel.
-symmetries_continuous``) gets the paper's 24, with that axis pointed along the directions.
-
-Additions from DESIGN.md:
-
-* **Inlier guard.** e = √E / |Ω| can be smallest for a start that slid off the object and kept a
-  few lucky pairs, so the choice is the lowest e *among the starts whose inlier ratio (inliers /
-  visible model samples) reaches* ``min_inlier_fraction`` — and, a posekit addition,
-  ``relative_inlier_fraction`` × the best candidate's ratio: on clean depth a pose fitting only
-  part of the object (a flipped L) can have the lowest e. When no start qualifies, the one with
-  the highest inlier ratio wins and the result is marked not converged.
-* **Coarse-to-fine pruning** (with the default base ``refiners.projective_icp``): all starts run
-  as one batch at the coarsest pyramid level on a few hundred model samples — the first
-  ``coarse_prune_after`` iterations on every start, the rest on the best ``coarse_prune_keep`` —
-  and only the best ``keep_coarse`` / ``keep`` go on to the finer levels
-  (:meth:`MultiStartICP.level_schedule`) — the batched kernel
-  :func:`~posekit.plugins.refiners.projective_icp.projective_icp_batch` is called directly. The
-  kernel scores each level's final poses with a z-test rendered at those poses, so the survivors
-  are pruned and chosen on the e and inlier ratio of where they ended.
-* **Any base.** Other refiners (``refiners.point_to_point_icp``, ``refiners.open3d_icp``,
-  ``refiners.kiss_icp``) get the same start hypotheses through their ``refine``; every start is
-  then scored by the same projective e and inlier ratio
-  (:func:`~posekit.plugins.refiners.projective_icp.score_poses`) so that the choice does not depend
-  on each library's own notion of fitness.
-
-The starts rotate the object about the centre of its bounding box, so they all stay where the
-input hypothesis put the object in the image. With the projective base the single start rides in
-the same batch as the starts (``speculative``): its result is the one it would have alone, and the
-decision "e > Δe → use the starts" is taken on it exactly as the paper says; only the cost of the
-starts is paid even when they turn out not to be needed (at Δe = 1e-6, practically never).
+The ICP runs once from the detector's pose; when e of eq. (3) exceeds Δe it runs again from N
+orientations at the same position (random, or the spherical Fibonacci set of eq. 4–5 with a roll
+about each direction) and keeps the lowest e among the starts that pass the inlier guard. With the
+projective base the starts are pruned coarse to fine; other bases are scored by the same projective
+e. Design notes (start counts, guards, pruning): ``docs/methods/000.md``.
 """
 
 from __future__ import annotations
@@ -55,11 +18,11 @@ from pydantic import Field, field_validator
 from posekit.errors import ConfigError, InputError
 from posekit.geometry.se3 import random_rotations
 from posekit.geometry.sphere import fibonacci_sphere, rotations_from_directions
-from posekit.plugins.refiners.projective_icp import (
+from posekit.registration import (
     IcpBatchResult,
     ModelSampleCache,
-    ProjectiveICP,
-    ProjectiveIcpParams,
+    ProjectiveIcpSettings,
+    ProjectiveRefiner,
     detection_mask,
     projective_icp_batch,
     score_poses,
@@ -76,65 +39,48 @@ class MultiStartParams(StageParams):
 
     base: str = Field(
         "refiners.projective_icp",
-        description="registry name of the refiner run from every start (paper 000: the projective ICP)",
+        description="registry name of the refiner run from every start; paper 000: refiners.projective_icp",
     )
     base_params: dict[str, Any] = Field(default_factory=dict, description="params of the base refiner")
     starts: Literal["fibonacci", "random"] = Field(
-        "fibonacci", description="Fibonacci lattice of eq. (4)–(5) or random orientations; paper 000 picks Fibonacci"
+        "fibonacci",
+        description="start orientations: Fibonacci lattice of eq. (4)–(5) or random; paper 000 §IV-B: fibonacci",
     )
-    n: int = Field(24, ge=1, description="number of directions N; paper 000 §IV-B chooses N = 24")
+    n: int = Field(24, ge=1, description="number of directions N; paper 000 §IV-B: 24")
     roll_samples: int = Field(
         4,
         ge=1,
-        description="rolls about each direction for objects without a continuous symmetry axis (the paper's 'final "
-        "uniform rotation around w'): n × roll_samples starts, 96 by default; 24 rotations alone leave SO(3) gaps "
-        "of ~60°, wider than the ICP's basin. Objects with a symmetry axis get n starts (the paper's case)",
+        description="rolls about each direction for objects without a continuous symmetry axis (n × rolls starts)",
     )
     axis: Literal["x", "y", "z"] = Field(
         "z", description="object axis pointed along each direction when the model has no continuous symmetry axis"
     )
-    delta_e: float = Field(1e-6, ge=0, description="multi-start runs when the single-start e exceeds Δe; paper §IV-B")
-    keep: int = Field(
-        4, ge=1, description="starts refined at the finest level (projective base only; DESIGN.md 'the best few')"
+    delta_e: float = Field(
+        1e-6, ge=0, description="the starts run when the single-start e of eq. (3) exceeds Δe; paper 000 §IV-B: 1e-6"
     )
+    keep: int = Field(4, ge=1, description="starts refined at the finest level (projective base)")
     keep_coarse: int = Field(
-        16,
-        ge=1,
-        description="starts kept after the coarsest level for the middle one (projective base, 3+ levels): "
-        "the coarsest level cannot tell apart poses that differ by a detail of about one of its pixels",
+        16, ge=1, description="starts kept after the coarsest level for the middle one (projective base, 3+ levels)"
     )
     coarse_prune_after: int = Field(
-        5,
-        ge=0,
-        description="projective base: after this many iterations of the coarsest level, only the best "
-        "coarse_prune_keep starts run its remaining iterations (0 = off; DESIGN.md 'prune earlier at the coarse "
-        "level'); with 96 starts it saves 10–15 % of a call at the same success (benchmarks/bench_icp.py cases, "
-        "12 frames per object: 32 of 36 strict with and without); objects with ≤ 32 starts are unaffected",
+        5, ge=0, description="after this many coarsest-level iterations only coarse_prune_keep starts go on; 0 = off"
     )
     coarse_prune_keep: int = Field(32, ge=1, description="starts that finish the coarsest level (coarse_prune_after)")
     min_inlier_fraction: float | None = Field(
         None,
         ge=0,
         le=1,
-        description="inlier guard on the choice (None: the projective ICP's default, 0.3, see its evidence); DESIGN.md "
-        "note on eq. (3)",
+        description="inlier guard on the choice; None = the projective ICP's min_inlier_fraction (0.3)",
     )
     relative_inlier_fraction: float = Field(
         0.9,
         ge=0,
         le=1,
-        description="a candidate also needs an inlier ratio ≥ this × the best candidate's; on clean depth a "
-        "pose that fits only part of the object (a flipped L-shape) can have the lowest e of eq. (3); 0 = off "
-        "(the paper's plain lowest e). Re-evaluated for issue 5 once the ratio is scored at the final pose and "
-        "ignores grazing samples (the front-view miss, 0.420 < 0.9 × 0.468, came from those): Table II 30/30 ✓ "
-        "with 0.9 and with 0; bench_icp.py 63 vs 62 of 72 strict; exp_repeat_success --quick 96.7 % vs 93.3 %; "
-        "Fig. 8 mixed (Randomized mean at N = 24: mug 14.0 vs 16.5 mm, noodle cup 0.90 mm both), so 0.9 stays",
+        description="a candidate also needs an inlier ratio ≥ this × the best one's; 0 = paper 000's plain lowest e",
     )
     include_initial: bool = Field(True, description="the single-start result competes with the starts")
     speculative: bool = Field(
-        True,
-        description="run the single start in the same batch as the starts (projective base): the same results as "
-        "running it first, and cheaper whenever e > Δe, which at Δe = 1e-6 is nearly always",
+        True, description="run the single start in the same batch as the starts (projective base; the same results)"
     )
 
     @field_validator("base")
@@ -246,11 +192,13 @@ class MultiStartICP(Refiner):
             self.base = base_cls(dict(p.base_params), seed=seed)
         except ConfigError as err:
             raise ConfigError(err.message, node=type(self).__name__, field=f"params.base_params.{err.field}") from err
-        self._projective = isinstance(self.base, ProjectiveICP)
+        self._projective = isinstance(self.base, ProjectiveRefiner) and isinstance(
+            self.base.params, ProjectiveIcpSettings
+        )
         if self._projective:
-            self.icp_params: ProjectiveIcpParams = self.base.params  # type: ignore[assignment]
+            self.icp_params: ProjectiveIcpSettings = self.base.params  # type: ignore[assignment]
         else:
-            self.icp_params = ProjectiveIcpParams()
+            self.icp_params = ProjectiveIcpSettings()
         self.guard = self.icp_params.min_inlier_fraction if p.min_inlier_fraction is None else p.min_inlier_fraction
         self._samples = ModelSampleCache(self.seed, self.icp_params.n_model_points)
 
@@ -315,7 +263,7 @@ class MultiStartICP(Refiner):
     def _refine_projective(self, frame: Frame, hyp: PoseHypothesis, model: ObjectModel, index: int) -> PoseHypothesis:
         p: MultiStartParams = self.params  # type: ignore[assignment]
         icp = self.icp_params
-        base: ProjectiveICP = self.base  # type: ignore[assignment]
+        base: ProjectiveRefiner = self.base  # type: ignore[assignment]
         pts, nrm = base.model_samples(model)
         init = np.asarray(hyp.cam_from_obj)[None]
         scene = base.scene_for(frame, model, init, hyp)
@@ -355,7 +303,7 @@ class MultiStartICP(Refiner):
             kept=len(keep),
         )  # fmt: skip
 
-    def level_schedule(self) -> list[tuple[int, ProjectiveIcpParams, int | None]]:
+    def level_schedule(self) -> list[tuple[int, ProjectiveIcpSettings, int | None]]:
         """The coarse-to-fine steps of the projective base: (level, kernel params, survivors kept after it).
 
         Every level runs once on the survivors of the previous step, coarsest first; with
@@ -365,7 +313,7 @@ class MultiStartICP(Refiner):
         p: MultiStartParams = self.params  # type: ignore[assignment]
         icp = self.icp_params
         levels = list(range(icp.levels - 1, -1, -1))
-        steps: list[tuple[int, ProjectiveIcpParams, int | None]] = []
+        steps: list[tuple[int, ProjectiveIcpSettings, int | None]] = []
         for k, lvl in enumerate(levels):
             n_keep = None if k == len(levels) - 1 else (p.keep_coarse if k == 0 and len(levels) > 2 else p.keep)
             n_iter = icp.iterations[icp.levels - 1 - lvl]

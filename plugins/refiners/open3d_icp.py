@@ -1,22 +1,9 @@
 """Open3D ICP peer: ``registration_icp`` point-to-plane, or colored ICP (Park et al. 2017).
 
-A peer of paper 000's projective ICP for the comparison harness, run alone or inside
-``refiners.multistart_icp`` from the same starts. The *source* is the scene — the depth pixels of
-the detection region back-projected to the camera frame (see
-:func:`~posekit.plugins.refiners.point_to_point_icp.scene_region_points`) — and the *target*
-the model's surface samples with their normals in the object frame, so the point-to-plane
-metric uses the exact model normals and every scene point has a true counterpart (registering
-the model to a partial scan the other way round would pair the back of the model with the
-front of the scan). Open3D then estimates ``obj_from_cam``, whose inverse is the refined
-``cam_from_obj``.
-
-With ``use_color`` and a frame with RGB, ``registration_colored_icp`` is used instead, with the
-scene colours from the image and the model colours from its vertex colours (nearest vertex of
-each sample); without model colours it falls back to point-to-plane and says so in
-``extra["color"]``.
-
-Diagnostics report the projective e and inlier ratio of paper 000 eq. (3) at the result (the
-yardstick all ICP refiners share) and Open3D's own ``fitness`` and ``inlier_rmse`` in ``extra``.
+A peer of paper 000's projective ICP for the comparison harness, alone or inside
+``refiners.multistart_icp``. The scene points of the detection region are registered to the
+model's surface samples (object frame, exact normals), so Open3D estimates ``obj_from_cam``.
+Fits are scored by the projective e of paper 000 eq. (3); notes in ``docs/methods/000.md``.
 """
 
 from __future__ import annotations
@@ -28,18 +15,16 @@ import numpy as np
 from pydantic import Field
 
 from posekit.geometry.se3 import invert
-from posekit.plugins.refiners.point_to_point_icp import (
-    RegionParams,
+from posekit.registration import (
+    ModelSampleCache,
+    ProjectiveIcpSettings,
+    RegionSettings,
+    diagnostics_from,
     group_by_region,
     scene_region_points,
-    with_iterations,
-)
-from posekit.plugins.refiners.projective_icp import (
-    ModelSampleCache,
-    ProjectiveIcpParams,
-    diagnostics_from,
     score_poses,
     unchanged_hypothesis,
+    with_iterations,
 )
 from posekit.stages import Models, Refiner, StageParams
 from posekit.types import Frame, ObjectModel, PoseHypothesis
@@ -47,7 +32,7 @@ from posekit.types import Frame, ObjectModel, PoseHypothesis
 __all__ = ["Open3dICP", "Open3dIcpParams"]
 
 
-class Open3dIcpParams(RegionParams):
+class Open3dIcpParams(StageParams, RegionSettings):
     """Parameters of the Open3D peer (Open3D's own defaults where it has them)."""
 
     max_correspondence_m: float = Field(0.03, gt=0, description="max_correspondence_distance, metres")
@@ -82,7 +67,7 @@ class Open3dICP(Refiner):
         super().__init__(params, seed=seed)
         self._samples = ModelSampleCache(self.seed, self.params.n_model_points)
         self._targets: weakref.WeakKeyDictionary[ObjectModel, dict[bool, Any]] = weakref.WeakKeyDictionary()
-        self.score_params = ProjectiveIcpParams()
+        self.score_params = ProjectiveIcpSettings()
 
     def _target(self, model: ObjectModel, color: bool) -> Any:
         """The model's sample cloud (object frame) with normals, and colours when ``color``."""

@@ -1,17 +1,16 @@
-"""Regression tests of two paper-000 plugin fixes found by the Table II / Fig. 8 experiments (issue 5).
+"""Paper-000 regressions found by the Table II / Fig. 8 experiments (``benchmarks/exp_table2.py``, ``exp_fig8.py``).
 
 1. ``estimators.bbox_center``: with a detection mask, the depth of a box centre that falls off
    the object (a non-convex outline) is not read from the background behind it.
 2. ``refiners.multistart_icp`` and ``refiners.projective_icp``: the e and inlier ratio the choice
-   is made on (and reported) are those of the final poses. The kernel used to score a level's final
-   poses with the z-test mask of the poses the level started from; a noodle cup spinning about its
-   axis during the level kept a stale mask, which deflated its visible count and inflated its
-   inlier ratio; with the relative inlier guard such a start won over the correct pose (on
-   Carmine-noise frames of benchmarks/exp_table2.py: 9–14 mm off). The kernel now re-tests the
-   final poses itself (issue 5).
+   is made on (and reported) are those of the final poses, with the self-occlusion test run at
+   those poses. A mask from the poses a level started from goes stale on a noodle cup spinning
+   about its axis during the level: its visible count drops, its inlier ratio rises, and with the
+   relative inlier guard such a start wins over the correct pose (9–14 mm off on Carmine-noise
+   frames).
 3. ``refiners.projective_icp``: the inlier ratio counts only samples within ``max_grazing_deg`` of
    the viewing ray; a sensor returns no depth on the cup's flank seen from below, so counting it
-   pushed the right pose under the inlier guard (Table II, bottom view).
+   would push the right pose under the inlier guard (Table II, bottom view).
 """
 
 from __future__ import annotations
@@ -28,12 +27,8 @@ from posekit.geometry import se3
 from posekit.geometry.render import render_scene
 from posekit.plugins.estimators.bbox_center import BBoxCenterEstimator
 from posekit.plugins.refiners.multistart_icp import MultiStartICP
-from posekit.plugins.refiners.projective_icp import (
-    ProjectiveICP,
-    ProjectiveIcpParams,
-    projective_icp_batch,
-    score_poses,
-)
+from posekit.plugins.refiners.projective_icp import ProjectiveICP, ProjectiveIcpParams
+from posekit.registration import projective_icp_batch, score_poses
 from posekit.types import CameraIntrinsics, Detection, Frame, ObjectModel, PoseHypothesis
 
 

@@ -28,18 +28,18 @@ from posekit.geometry.sphere import fibonacci_sphere
 from posekit.plugins.refiners.kiss_icp_refiner import KissICP
 from posekit.plugins.refiners.multistart_icp import MultiStartICP, fibonacci_rotations, select_start, start_poses
 from posekit.plugins.refiners.open3d_icp import Open3dICP
-from posekit.plugins.refiners.point_to_point_icp import PointToPointICP, kabsch_batch
-from posekit.plugins.refiners.projective_icp import (
-    ProjectiveICP,
-    ProjectiveIcpParams,
-    _fast_normals,
-    _LevelSamples,
-    _point_map,
-    _render_visibility,
-    _zbuffer_visibility,
+from posekit.plugins.refiners.point_to_point_icp import PointToPointICP
+from posekit.plugins.refiners.projective_icp import ProjectiveICP, ProjectiveIcpParams
+from posekit.registration import (
+    LevelSamples,
     build_scene_pyramid,
+    fast_normals,
+    kabsch_batch,
+    point_map,
     projective_icp_batch,
+    render_visibility,
     score_poses,
+    zbuffer_visibility,
 )
 from posekit.testing import check_contract
 from posekit.types import CameraIntrinsics, Detection, Frame, FrameId, ObjectModel, PoseHypothesis
@@ -183,8 +183,8 @@ def test_kernel_accepts_plain_pyramids() -> None:
 
 
 def test_fast_normals_equal_the_framework_normals() -> None:
-    pts = _point_map(NOISY.frame.depth, INTR)
-    ours = np.moveaxis(_fast_normals(pts), 0, -1)
+    pts = point_map(NOISY.frame.depth, INTR)
+    ours = np.moveaxis(fast_normals(pts), 0, -1)
     ref = normals_from_point_map(np.moveaxis(pts, 0, -1))
     np.testing.assert_allclose(ours, ref, atol=1e-12)
 
@@ -370,9 +370,9 @@ def test_occlusion_rays_agree_with_the_rendered_zbuffer() -> None:
     icp = ProjectiveICP()
     pts, nrm = icp.model_samples(MODEL)
     poses = np.stack([GT, make_transform(from_euler_xyz_deg([60.0, 0.0, 45.0]), [0.0, 0.0, 0.5])])
-    samples = _LevelSamples.of(pts[:1500], nrm[:1500])
-    rays = _zbuffer_visibility(MODEL, poses, samples, 0.01)
-    render = _render_visibility(MODEL, poses, INTR, samples, 0.01)
+    samples = LevelSamples.of(pts[:1500], nrm[:1500])
+    rays = zbuffer_visibility(MODEL, poses, samples, 0.01)
+    render = render_visibility(MODEL, poses, INTR, samples, 0.01)
     facing = (
         np.einsum(
             "aij,nj,ani->an",

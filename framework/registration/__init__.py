@@ -1,0 +1,106 @@
+"""Registration library shared by the ICP refiners (paper 000 §II-B and its peers).
+
+- :mod:`.pyramid`: scene windows and pyramids (depth, points, normals, silhouettes);
+- :mod:`.association`: projective data association of model samples with a pyramid level;
+- :mod:`.steps`: point-to-plane Gauss-Newton and point-to-point (Kabsch) steps, trust region;
+- :mod:`.visibility`: self-occlusion tests of model samples;
+- :mod:`.scoring`: e(T) of paper 000 eq. (3), the inlier ratio and pose diagnostics;
+- :mod:`.samples`: cached model surface samples;
+- :mod:`.regions`: scene regions of point-cloud ICPs and hypothesis grouping;
+- :mod:`.projective`: the batched pyramidal projective ICP kernel and its parameters.
+
+Method notes: ``docs/methods/000.md``.
+"""
+
+from __future__ import annotations
+
+from posekit.registration.association import Association, LevelSamples, associate, pixel_indices
+from posekit.registration.projective import (
+    ProjectiveIcpSettings,
+    ProjectiveRefiner,
+    level_point_count,
+    projective_icp_batch,
+    score_poses,
+)
+from posekit.registration.pyramid import (
+    ScenePyramid,
+    build_scene_pyramid,
+    crop_intrinsics,
+    fast_normals,
+    hypothesis_window,
+    point_map,
+    window_radius,
+)
+from posekit.registration.regions import (
+    Region,
+    RegionSettings,
+    detection_mask,
+    group_by_region,
+    group_hypotheses,
+    region_mask,
+    scene_region_points,
+)
+from posekit.registration.samples import ModelSampleCache
+from posekit.registration.scoring import (
+    MIN_INLIERS,
+    IcpBatchResult,
+    diagnostics_from,
+    fit_metrics,
+    unchanged_hypothesis,
+    with_iterations,
+)
+from posekit.registration.steps import (
+    JacobianBuffers,
+    apply_increment,
+    cap_step,
+    kabsch_batch,
+    point_to_plane_system,
+    point_to_point_terms,
+    rodrigues,
+    solve_damped,
+)
+from posekit.registration.visibility import render_visibility, self_occlusion_visibility, zbuffer_visibility
+
+__all__ = [
+    "MIN_INLIERS",
+    "Association",
+    "IcpBatchResult",
+    "JacobianBuffers",
+    "LevelSamples",
+    "ModelSampleCache",
+    "ProjectiveIcpSettings",
+    "ProjectiveRefiner",
+    "Region",
+    "RegionSettings",
+    "ScenePyramid",
+    "apply_increment",
+    "associate",
+    "build_scene_pyramid",
+    "cap_step",
+    "crop_intrinsics",
+    "detection_mask",
+    "diagnostics_from",
+    "fast_normals",
+    "fit_metrics",
+    "group_by_region",
+    "group_hypotheses",
+    "hypothesis_window",
+    "kabsch_batch",
+    "level_point_count",
+    "pixel_indices",
+    "point_map",
+    "point_to_plane_system",
+    "point_to_point_terms",
+    "projective_icp_batch",
+    "region_mask",
+    "render_visibility",
+    "rodrigues",
+    "scene_region_points",
+    "score_poses",
+    "self_occlusion_visibility",
+    "solve_damped",
+    "unchanged_hypothesis",
+    "window_radius",
+    "with_iterations",
+    "zbuffer_visibility",
+]

@@ -1,0 +1,138 @@
+"""Which scene data a hypothesis is registered against, and how hypotheses share it.
+
+The scene region of a point-cloud ICP (detection mask, box, or the model's bounding sphere around
+the hypothesis), the grouping of hypotheses that share a region or a scene pyramid, and the
+detection mask a hypothesis carries.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from posekit.geometry.camera import backproject
+from posekit.registration.pyramid import hypothesis_window, window_radius
+from posekit.types import Frame, ObjectModel, PoseHypothesis
+
+__all__ = [
+    "Region",
+    "RegionSettings",
+    "detection_mask",
+    "group_by_region",
+    "group_hypotheses",
+    "region_mask",
+    "scene_region_points",
+]
+
+Region = Literal["auto", "mask", "box", "radius"]
+
+
+class RegionSettings(BaseModel):
+    """Which scene points a point-cloud ICP uses (shared by the point-cloud peers); immutable."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    region: Region = Field(
+        "auto",
+        description="scene points: 'mask', 'box', 'radius' (bounding sphere around the pose), 'auto' (first available)",
+    )
+    radius_margin_m: float = Field(
+        0.02, ge=0, description="growth of the bounding sphere of the 'radius' region, metres"
+    )
+    max_scene_points: int = Field(3000, ge=10, description="scene points kept (seeded random subset)")
+    n_model_points: int = Field(2000, ge=10, description="model surface samples")
+
+
+def region_mask(
+    frame: Frame, hypothesis: PoseHypothesis, model: ObjectModel, region: Region, margin_m: float
+) -> tuple[np.ndarray, str]:
+    """(H, W) bool pixels of the region and the region used ('auto' resolved, falling back to 'radius').
+
+    'radius' gives the window of the model's bounding sphere (grown by ``margin_m``) here; the
+    points outside the sphere are dropped by :func:`scene_region_points`.
+    """
+    det = hypothesis.detection
+    if region == "auto":
+        region = "mask" if det is not None and det.mask is not None else "box" if det is not None else "radius"
+    h, w = frame.shape
+    mask = np.zeros((h, w), bool)
+    if region == "mask" and det is not None and det.mask is not None:
+        mask = det.mask
+    elif region in ("mask", "box") and det is not None:
+        x0, y0, x1, y1 = det.bbox_xyxy
+        c0, r0 = int(np.clip(np.floor(x0), 0, w)), int(np.clip(np.floor(y0), 0, h))
+        c1, r1 = int(np.clip(np.ceil(x1), 0, w)), int(np.clip(np.ceil(y1), 0, h))
+        mask[r0:r1, c0:c1] = True
+        region = "box"
+    else:
+        region = "radius"
+        centre, radius = window_radius(model, margin_m)
+        win = hypothesis_window(frame.intrinsics, hypothesis.cam_from_obj[None], centre, radius)
+        if win is not None:
+            u0, v0, u1, v1 = win
+            mask[v0:v1, u0:u1] = True
+    return mask, region
+
+
+def scene_region_points(
+    frame: Frame,
+    hypothesis: PoseHypothesis,
+    model: ObjectModel,
+    params: RegionSettings,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """Camera-frame scene points of a hypothesis's region.
+
+    Args:
+        frame: the frame (with depth).
+        hypothesis: its detection gives the mask or box.
+        model: for the bounding sphere of the 'radius' region.
+        params: region choice, margin and the number of points kept.
+        rng: for the subset when there are more than ``max_scene_points``.
+
+    Returns:
+        points: (N, 3) metres; pixels: (N, 2) int (u, v); the region used.
+    """
+    assert frame.depth is not None
+    mask, region = region_mask(frame, hypothesis, model, params.region, params.radius_margin_m)
+    points, pixels = backproject(frame.depth, frame.intrinsics, mask)
+    if region == "radius" and len(points):
+        centre_cam = hypothesis.cam_from_obj[:3, :3] @ model.center + hypothesis.cam_from_obj[:3, 3]
+        _, radius = window_radius(model, params.radius_margin_m)
+        near = np.einsum("ni,ni->n", points - centre_cam, points - centre_cam) <= radius**2
+        points, pixels = points[near], pixels[near]
+    if len(points) > params.max_scene_points:
+        keep = np.sort(rng.choice(len(points), params.max_scene_points, replace=False))
+        points, pixels = points[keep], pixels[keep]
+    return points, pixels, region
+
+
+def group_by_region(hypotheses: Sequence[PoseHypothesis]) -> list[list[int]]:
+    """Hypothesis indices grouped by (obj_id, detection), or by position when there is no detection."""
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, hyp in enumerate(hypotheses):
+        det = hyp.detection
+        key = (hyp.obj_id, id(det)) if det is not None else (hyp.obj_id, None, *np.round(hyp.cam_from_obj[:3, 3], 4))
+        groups.setdefault(key, []).append(i)
+    return list(groups.values())
+
+
+def group_hypotheses(hypotheses: Sequence[PoseHypothesis], *, by_mask: bool) -> dict[tuple[int, int | None], list[int]]:
+    """Indices of hypotheses grouped by obj_id (and by detection-mask identity when ``by_mask``)."""
+    groups: dict[tuple[int, int | None], list[int]] = {}
+    for i, hyp in enumerate(hypotheses):
+        key_mask = None
+        if by_mask and hyp.detection is not None and hyp.detection.mask is not None:
+            key_mask = id(hyp.detection.mask)
+        groups.setdefault((hyp.obj_id, key_mask), []).append(i)
+    return groups
+
+
+def detection_mask(hyp: PoseHypothesis, use: bool) -> np.ndarray | None:
+    """The hypothesis's (H, W) bool detection mask when ``use`` and it has one."""
+    if use and hyp.detection is not None and hyp.detection.mask is not None:
+        return hyp.detection.mask
+    return None
