@@ -1,17 +1,8 @@
 """``posekit bench``: several pipelines on the same frames, evaluated side by side.
 
-Layout of ``out_dir``::
-
-    metrics.json                      all pipelines (schema in posekit.harness.evaluate)
-    report.md, report.html, plots/    when the report module is available
-    NAME/predictions.jsonl            one record per frame, appended and fsynced as frames finish
-    NAME/effective_config.json
-    NAME/METHOD_DATASET-SPLIT.csv     BOP results file
-
-Each frame's record is appended and fsynced as soon as it finishes, so a ``kill -9`` loses only
-the frames in flight. ``resume=True`` keeps every complete record (a torn last line is dropped),
-runs only the frames not yet done, and evaluates everything, so the metrics match an
-uninterrupted run (timings aside).
+Writes ``metrics.json``, the report and, per pipeline, ``NAME/predictions.jsonl`` (appended and
+fsynced frame by frame, so ``resume=True`` runs only the frames not yet done), the effective
+config and the BOP results CSV. The layout: docs/methods/report.md.
 """
 
 from __future__ import annotations
@@ -102,6 +93,100 @@ def pipeline_gripper(pipe: Pipeline) -> ParallelGripper | None:
     return ParallelGripper(max_width_m=max(widths)) if widths else None
 
 
+def _load_pipelines(pipelines: Sequence[str | Path | Pipeline], registry: Registry) -> list[Pipeline]:
+    """The validated pipelines; two with one name are a :class:`ConfigError`."""
+    pipes = [p if isinstance(p, Pipeline) else load_pipeline(p, registry=registry) for p in pipelines]
+    names = [p.name for p in pipes]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise ConfigError(f"two pipelines share the name {dupes[0]!r}; names must be unique", field="name")
+    return pipes
+
+
+@dataclass
+class _BenchSetup:
+    """What every pipeline of one bench shares: the dataset, its models and frames, and how to run."""
+
+    dataset: Any
+    models: Any
+    keys: list[Any]
+    out: Path
+    dataset_name: str
+    split_name: str
+    registry: Registry
+    executor: str = "local"
+    workers: int = 1
+    resume: bool = False
+    frame_timeout_s: float | None = None
+    ray_address: str | None = None
+    progress: bool = False
+
+
+def _run_pipeline(setup: _BenchSetup, pipe: Pipeline, label: str) -> list[dict[str, Any]]:
+    """Run one pipeline on the frames not done yet (all unless resuming); returns its records, by frame."""
+    from posekit.datasets.bop import results_csv_name, write_results_csv
+
+    pdir = setup.out / pipe.name
+    pdir.mkdir(parents=True, exist_ok=True)
+    (pdir / "effective_config.json").write_text(json.dumps(pipe.effective_config(), indent=2) + "\n")
+    pred_path = pdir / "predictions.jsonl"
+    done: set[tuple[int, int]] = set()
+    if setup.resume:
+        done = {(r["scene_id"], r["im_id"]) for r in read_records(pred_path, repair=True)}
+    elif pred_path.exists():
+        pred_path.unlink()
+    todo = [k for k in setup.keys if (k.scene_id, k.im_id) not in done]
+    timeout = setup.frame_timeout_s if setup.frame_timeout_s is not None else pipe.spec.config.frame_timeout_s
+    runner = make_executor(
+        setup.executor, pipe, setup.models, workers=setup.workers, timeout_s=timeout, ray_address=setup.ray_address,
+    )  # fmt: skip
+    observer = ProgressObserver(len(todo), label, enabled=setup.progress)
+    setup.registry.pm.register(observer)
+    try:
+        with observer, open(pred_path, "a", encoding="utf-8") as handle:
+            for result in runner.run(todo, lambda key: setup.dataset.frame(key)):
+                write_jsonl_record(handle, result.to_record())
+    finally:
+        setup.registry.pm.unregister(observer)
+    records = _records_to_results(read_records(pred_path))
+    wanted = {(k.scene_id, k.im_id) for k in setup.keys}
+    records = [r for r in records if (r["scene_id"], r["im_id"]) in wanted]
+    csv_name = results_csv_name(bop_method_name(pipe.name), setup.dataset_name, setup.split_name)
+    write_results_csv(pdir / csv_name, _csv_rows_from_records(records))
+    return records
+
+
+def _evaluate_and_report(
+    setup: _BenchSetup, pipes: Sequence[Pipeline], all_records: dict[str, list[dict[str, Any]]], *, reports: bool
+) -> BenchResult:
+    """Evaluate every pipeline, write metrics.json and (``reports``) the report, with a status line."""
+    # evaluation and the report take a while without a progress bar: say what is running
+    with StatusLine(enabled=setup.progress) as status:
+        status.update("reading the ground truth")
+        images = load_eval_images(setup.dataset, setup.keys)
+        targets = setup.dataset.targets()
+        metrics: dict[str, Any] = {
+            "dataset": setup.dataset_name, "split": setup.split_name, "frames": len(setup.keys), "pipelines": {},
+        }  # fmt: skip
+        evaluations = {}
+        for i, pipe in enumerate(pipes, 1):
+            status.update(f"evaluating {pipe.name} ({i}/{len(pipes)})")
+            entry, result = evaluate_pipeline(
+                all_records[pipe.name], images, setup.models, targets=targets, gripper=pipeline_gripper(pipe)
+            )
+            metrics["pipelines"][pipe.name] = entry
+            evaluations[pipe.name] = result
+        metrics = write_metrics_json(setup.out / "metrics.json", metrics)
+        bench = BenchResult(metrics=metrics, out_dir=setup.out)
+        if reports:
+            status.update("writing the report")
+            bench.reports = _write_reports(
+                setup.out, metrics, evaluations, all_records, setup.dataset, setup.models,
+                status=lambda text: status.update(f"writing the report: {text}"),
+            )  # fmt: skip
+    return bench
+
+
 def run_bench(
     pipelines: Sequence[str | Path | Pipeline],
     *,
@@ -125,80 +210,30 @@ def run_bench(
 
     ``base_from_cam`` (4, 4), when given, replaces every frame's extrinsics (see
     :class:`posekit.datasets.bop.BopDataset`)."""
-    from posekit.datasets.bop import BopDataset, results_csv_name, write_results_csv
+    from posekit.datasets.bop import BopDataset
 
     registry = registry or get_registry()
-    pipes = [p if isinstance(p, Pipeline) else load_pipeline(p, registry=registry) for p in pipelines]
-    names = [p.name for p in pipes]
-    dupes = sorted({n for n in names if names.count(n) > 1})
-    if dupes:
-        raise ConfigError(f"two pipelines share the name {dupes[0]!r}; names must be unique", field="name")
+    pipes = _load_pipelines(pipelines, registry)
     dataset = BopDataset(dataset_root, split=split, split_type=split_type, base_from_cam=base_from_cam)
-    models = dataset.models()
     keys = list(dataset.keys())
     if limit is not None:
         keys = keys[: max(0, limit)]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    split_name = split if split_type is None else f"{split}_{split_type}"
-    dataset_name = bop_dataset_name(Path(dataset_root))
-
+    setup = _BenchSetup(
+        dataset=dataset, models=dataset.models(), keys=keys, out=out,
+        dataset_name=bop_dataset_name(Path(dataset_root)),
+        split_name=split if split_type is None else f"{split}_{split_type}", registry=registry,
+        executor=executor, workers=workers, resume=resume, frame_timeout_s=frame_timeout_s, ray_address=ray_address,
+        progress=progress,
+    )  # fmt: skip
     all_records: dict[str, list[dict[str, Any]]] = {}
     for i, pipe in enumerate(pipes, 1):
-        pdir = out / pipe.name
-        pdir.mkdir(parents=True, exist_ok=True)
-        (pdir / "effective_config.json").write_text(json.dumps(pipe.effective_config(), indent=2) + "\n")
-        pred_path = pdir / "predictions.jsonl"
-        done: set[tuple[int, int]] = set()
-        if resume:
-            done = {(r["scene_id"], r["im_id"]) for r in read_records(pred_path, repair=True)}
-        elif pred_path.exists():
-            pred_path.unlink()
-        todo = [k for k in keys if (k.scene_id, k.im_id) not in done]
-        timeout = frame_timeout_s if frame_timeout_s is not None else pipe.spec.config.frame_timeout_s
-        runner = make_executor(executor, pipe, models, workers=workers, timeout_s=timeout, ray_address=ray_address)
         label = f"{pipe.name} ({i}/{len(pipes)})" if len(pipes) > 1 else pipe.name
-        observer = ProgressObserver(len(todo), label, enabled=progress)
-        registry.pm.register(observer)
-        try:
-            with observer, open(pred_path, "a", encoding="utf-8") as handle:
-                for result in runner.run(todo, lambda key: dataset.frame(key)):
-                    write_jsonl_record(handle, result.to_record())
-        finally:
-            registry.pm.unregister(observer)
-        records = _records_to_results(read_records(pred_path))
-        wanted = {(k.scene_id, k.im_id) for k in keys}
-        records = [r for r in records if (r["scene_id"], r["im_id"]) in wanted]
-        all_records[pipe.name] = records
-        csv_name = results_csv_name(bop_method_name(pipe.name), dataset_name, split_name)
-        write_results_csv(pdir / csv_name, _csv_rows_from_records(records))
-
+        all_records[pipe.name] = _run_pipeline(setup, pipe, label)
     if not evaluate:
         return BenchResult(metrics={}, out_dir=out)
-    # evaluation and the report take a while without a progress bar: say what is running
-    with StatusLine(enabled=progress) as status:
-        status.update("reading the ground truth")
-        images = load_eval_images(dataset, keys)
-        targets = dataset.targets()
-        metrics: dict[str, Any] = {"dataset": dataset_name, "split": split_name, "frames": len(keys), "pipelines": {}}
-        evaluations = {}
-        for i, pipe in enumerate(pipes, 1):
-            status.update(f"evaluating {pipe.name} ({i}/{len(pipes)})")
-            entry, result = evaluate_pipeline(
-                all_records[pipe.name], images, models, targets=targets, gripper=pipeline_gripper(pipe)
-            )
-            metrics["pipelines"][pipe.name] = entry
-            evaluations[pipe.name] = result
-        metrics = write_metrics_json(out / "metrics.json", metrics)
-        bench = BenchResult(metrics=metrics, out_dir=out)
-        if reports:
-            status.update("writing the report")
-            grippers = {pipe.name: pipeline_gripper(pipe) for pipe in pipes}
-            bench.reports = _write_reports(
-                out, metrics, evaluations, all_records, dataset, models, grippers=grippers,
-                status=lambda text: status.update(f"writing the report: {text}"),
-            )  # fmt: skip
-    return bench
+    return _evaluate_and_report(setup, pipes, all_records, reports=reports)
 
 
 def _write_reports(

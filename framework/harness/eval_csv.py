@@ -15,6 +15,48 @@ __all__ = ["csv_warnings", "evaluate_csv"]
 _FIRST_MISSING = 20
 
 
+def _csv_records(rows: list[dict[str, Any]], keys: list[Any]) -> tuple[list[dict[str, Any]], list[dict[str, int]], int]:
+    """One prediction record per frame of ``keys`` from the CSV rows, the frames without rows, and
+    the number of frames with a known time."""
+    by_image: dict[tuple[int, int], list[dict[str, Any]]] = defaultdict(list)
+    for row in rows:
+        by_image[(row["scene_id"], row["im_id"])].append(row)
+    records = []
+    missing: list[dict[str, int]] = []
+    n_timed = 0
+    for key in keys:
+        rows_k = by_image.get((key.scene_id, key.im_id), [])
+        seconds = rows_k[0]["time"] if rows_k else None
+        if not rows_k:
+            missing.append({"scene_id": key.scene_id, "im_id": key.im_id})
+        elif known_seconds(seconds):
+            n_timed += 1
+        records.append(
+            {
+                "scene_id": key.scene_id,
+                "im_id": key.im_id,
+                "poses": [
+                    {"obj_id": r["obj_id"], "score": r["score"], "cam_from_obj": r["cam_from_obj"].tolist()}
+                    for r in rows_k
+                ],
+                "seconds": seconds if known_seconds(seconds) else None,
+                "node_seconds": {},
+                "errors": {},
+            }
+        )
+    return records, missing, n_timed
+
+
+def _no_time_reason(n_with_rows: int) -> str:
+    """Why the times are null when no frame of the CSV has a known time."""
+    if n_with_rows == 0:
+        return "the results CSV has no row for any evaluated frame"
+    return (
+        f"none of the {n_with_rows} images in the results CSV has a known time "
+        "(the CSV gives time -1, unknown in BOP, or a non-finite time)"
+    )
+
+
 def evaluate_csv(
     results_csv: str | Path,
     *,
@@ -43,44 +85,13 @@ def evaluate_csv(
         # BOP19 scores only the target images; the other test images need no results.
         targeted = {(t["scene_id"], t["im_id"]) for t in targets}
         keys = [k for k in keys if (k.scene_id, k.im_id) in targeted]
-    by_image: dict[tuple[int, int], list[dict[str, Any]]] = defaultdict(list)
-    for row in rows:
-        by_image[(row["scene_id"], row["im_id"])].append(row)
-    records = []
-    missing: list[dict[str, int]] = []
-    n_timed = 0
-    for key in keys:
-        rows_k = by_image.get((key.scene_id, key.im_id), [])
-        seconds = rows_k[0]["time"] if rows_k else None
-        if not rows_k:
-            missing.append({"scene_id": key.scene_id, "im_id": key.im_id})
-        elif known_seconds(seconds):
-            n_timed += 1
-        records.append(
-            {
-                "scene_id": key.scene_id,
-                "im_id": key.im_id,
-                "poses": [
-                    {"obj_id": r["obj_id"], "score": r["score"], "cam_from_obj": r["cam_from_obj"].tolist()}
-                    for r in rows_k
-                ],
-                "seconds": seconds if known_seconds(seconds) else None,
-                "node_seconds": {},
-                "errors": {},
-            }
-        )
+    records, missing, n_timed = _csv_records(rows, keys)
     images = load_eval_images(dataset, keys)
     entry, _ = evaluate_pipeline(records, images, dataset.models(), targets=targets, with_detections=False)
     entry["time_ms"]["stages"] = {}
     entry["reasons"]["time_ms.stages"] = "a results CSV has only whole-image times"
-    n_with_rows = len(keys) - len(missing)
     if n_timed == 0:
-        why = (
-            "the results CSV has no row for any evaluated frame"
-            if n_with_rows == 0
-            else f"none of the {n_with_rows} images in the results CSV has a known time "
-            "(the CSV gives time -1, unknown in BOP, or a non-finite time)"
-        )
+        why = _no_time_reason(len(keys) - len(missing))
         entry["reasons"]["time_ms.frame_median"] = entry["reasons"]["time_ms.object_median"] = why
     entry["frames_without_results"] = len(missing)
     entry["frames_without_results_first"] = missing[:_FIRST_MISSING]

@@ -1,15 +1,9 @@
 """From prediction records (``predictions.jsonl``) or a BOP results CSV to ``metrics.json`` entries.
 
-One pipeline's entry has the schema the checks read::
-
-    {"AR", "AR_VSD", "AR_MSSD", "AR_MSPD", "add_s_recall", "add_recall", "te_mm_median",
-     "re_deg_median", "det": {"tp", "fp", "fn"}, "grasp_success_rate",
-     "time_ms": {"frame_median", "object_median", "stages": {NODE: median}}, "errors": int}
-
-plus ``reasons`` (metric -> why it is null), ``det_iou`` (TP/FP/FN/AP at IoU 0.5 and 0.9),
-``per_object`` and counts. A value that cannot be computed is ``null`` with a reason, never 0.
-The times cover only the frames that ran with a known time. ``metrics.json`` is strict JSON
-(:func:`write_metrics_json`): never NaN or Infinity.
+A pipeline's entry holds the BOP19 recalls (:mod:`posekit.metrics.recall`), pose-error medians,
+detection counts, grasp and slot-placement rates (:mod:`posekit.metrics.grasp`), times and error
+counts; a value that cannot be computed is ``null`` with a reason. The schema and the rules are
+in docs/methods/report.md.
 """
 
 from __future__ import annotations
@@ -18,6 +12,7 @@ import json
 import math
 import os
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +25,9 @@ from posekit.metrics.recall import EvalEstimate, EvalImage, EvalResult, evaluate
 from posekit.types import FrameId, ObjectModel
 
 __all__ = [
+    "GraspOutcomes",
+    "InstanceOutcome",
+    "PipelineEvaluation",
     "evaluate_pipeline",
     "grasp_outcomes",
     "known_seconds",
@@ -162,20 +160,55 @@ def _detection_scores(
     return {"tp": res.tp[0.5], "fp": res.fp[0.5], "fn": res.fn[0.5]}, res.to_dict(), None
 
 
-def evaluate_pipeline(
-    records: Sequence[Mapping[str, Any]],
-    images: Mapping[tuple[int, int], tuple[EvalImage, Any, Any]],
-    models: Mapping[int, ObjectModel],
-    *,
-    targets: Sequence[Mapping[str, Any]] | None = None,
-    with_detections: bool = True,
-    gripper: ParallelGripper | None = None,
-) -> tuple[dict[str, Any], EvalResult]:
-    """The ``metrics.json`` entry of one pipeline, and the full :class:`EvalResult`."""
-    reasons: dict[str, str] = {}
-    keys = {(r["scene_id"], r["im_id"]) for r in records}
-    eval_images = [images[k][0] for k in sorted(keys) if k in images]
-    estimates = [
+@dataclass(frozen=True)
+class InstanceOutcome:
+    """The grasp and slot-placement outcome of one valid GT instance, with the reason of a failure.
+
+    ``key`` is (scene_id, im_id) and ``gt_index`` the instance's index in that frame's GT;
+    ``grasp_ok`` is None when the pipeline plans no grasps at all (the grasp rate is then null).
+    """
+
+    key: tuple[int, int]
+    gt_index: int
+    obj_id: int
+    grasp_ok: bool | None
+    grasp_reason: str
+    placement_ok: bool
+    placement_reason: str
+
+    @property
+    def failed(self) -> bool:
+        return self.grasp_ok is False or not self.placement_ok
+
+
+@dataclass(frozen=True)
+class GraspOutcomes:
+    """Grasp and placement success rates over the valid GT instances, and each instance's outcome.
+
+    ``reason`` says why ``grasp_rate`` is None; ``placement_rate`` is None only without instances.
+    """
+
+    grasp_rate: float | None
+    placement_rate: float | None
+    reason: str | None
+    instances: list[InstanceOutcome] = field(default_factory=list)
+
+
+@dataclass
+class PipelineEvaluation(EvalResult):
+    """A pipeline's :class:`EvalResult` with the grasp and placement outcome of each valid GT instance."""
+
+    instances: list[InstanceOutcome] = field(default_factory=list)
+
+    @classmethod
+    def of(cls, result: EvalResult, instances: Sequence[InstanceOutcome]) -> PipelineEvaluation:
+        """``result`` extended with ``instances``."""
+        return cls(**{f.name: getattr(result, f.name) for f in fields(EvalResult)}, instances=list(instances))
+
+
+def _estimates(records: Sequence[Mapping[str, Any]], images: Mapping[tuple[int, int], Any]) -> list[EvalEstimate]:
+    """The poses of the records whose frame has ground truth, as BOP19 estimates."""
+    return [
         EvalEstimate(
             scene_id=r["scene_id"],
             im_id=r["im_id"],
@@ -187,16 +220,40 @@ def evaluate_pipeline(
         if (r["scene_id"], r["im_id"]) in images
         for p in r.get("poses", [])
     ]
-    if targets is not None:
-        targets = [t for t in targets if (t["scene_id"], t["im_id"]) in images and (t["scene_id"], t["im_id"]) in keys]
-    result = evaluate_bop19(eval_images, estimates, models, targets=targets)
-    for metric, why in result.reasons.items():
-        reasons[_ENTRY_KEYS.get(metric, metric)] = why
+
+
+def _error_medians(result: EvalResult, reasons: dict[str, str]) -> dict[str, float | None]:
+    """Median te (mm) and re (°) of the estimates matched to a GT instance; a reason when there are none."""
     errors_per_est = [e for e in result.per_estimate if e.get("gt_index") is not None]
     te = [e["te_m"] * 1e3 for e in errors_per_est if e.get("te_m") is not None]
     re = [e["re_deg"] for e in errors_per_est if e.get("re_deg") is not None]
     if not te:
         reasons["te_mm_median"] = reasons["re_deg_median"] = "no estimate of an object present in its image"
+    return {
+        "te_mm_median": float(np.median(te)) if te else None,
+        "re_deg_median": float(np.median(re)) if re else None,
+    }
+
+
+def evaluate_pipeline(
+    records: Sequence[Mapping[str, Any]],
+    images: Mapping[tuple[int, int], tuple[EvalImage, Any, Any]],
+    models: Mapping[int, ObjectModel],
+    *,
+    targets: Sequence[Mapping[str, Any]] | None = None,
+    with_detections: bool = True,
+    gripper: ParallelGripper | None = None,
+) -> tuple[dict[str, Any], PipelineEvaluation]:
+    """The ``metrics.json`` entry of one pipeline, and the full evaluation (scores and instance outcomes)."""
+    reasons: dict[str, str] = {}
+    keys = {(r["scene_id"], r["im_id"]) for r in records}
+    eval_images = [images[k][0] for k in sorted(keys) if k in images]
+    if targets is not None:
+        targets = [t for t in targets if (t["scene_id"], t["im_id"]) in images and (t["scene_id"], t["im_id"]) in keys]
+    result = evaluate_bop19(eval_images, _estimates(records, images), models, targets=targets)
+    for metric, why in result.reasons.items():
+        reasons[_ENTRY_KEYS.get(metric, metric)] = why
+    medians = _error_medians(result, reasons)
     det = det_full = None
     if with_detections:
         det, det_full, why = _detection_scores(records, images)
@@ -204,10 +261,10 @@ def evaluate_pipeline(
             reasons["det"] = why
     else:
         reasons["det"] = "the results CSV has no detections"
-    grasp_rate, placement_rate, grasp_why = grasp_outcomes(records, images, models, gripper=gripper)
-    if grasp_why:
-        reasons["grasp_success_rate"] = grasp_why
-    if placement_rate is None:
+    grasps = grasp_outcomes(records, images, models, gripper=gripper)
+    if grasps.reason:
+        reasons["grasp_success_rate"] = grasps.reason
+    if grasps.placement_rate is None:
         reasons["placement_success_rate"] = "no estimate of an object present in its image"
     entry = {
         "AR": result.ar,
@@ -216,12 +273,11 @@ def evaluate_pipeline(
         "AR_MSPD": result.ar_mspd,
         "add_s_recall": result.adi_recall,
         "add_recall": result.add_recall,
-        "te_mm_median": float(np.median(te)) if te else None,
-        "re_deg_median": float(np.median(re)) if re else None,
+        **medians,
         "det": det,
         "det_iou": det_full,
-        "grasp_success_rate": grasp_rate,
-        "placement_success_rate": placement_rate,
+        "grasp_success_rate": grasps.grasp_rate,
+        "placement_success_rate": grasps.placement_rate,
         "time_ms": timing_ms(records),
         "errors": sum(1 for r in records if r.get("errors")),
         "frames": len(records),
@@ -233,11 +289,93 @@ def evaluate_pipeline(
         },
         "reasons": reasons,
     }
-    return entry, result
+    return entry, PipelineEvaluation.of(result, grasps.instances)
 
 
 def _valid_gts(gts: Any) -> list[tuple[int, Any]]:
     return [(i, g) for i, g in enumerate(gts) if g.visib_fract is None or g.visib_fract >= 0.1]
+
+
+_NO_GRASPS = "the pipeline plans no grasps"
+
+
+class _GraspChecker:
+    """Judges the recorded grasps of one pipeline on the GT-posed meshes (caches each model's samples)."""
+
+    def __init__(self, gripper: ParallelGripper, plans_grasps: bool) -> None:
+        self.gripper = gripper
+        self.plans_grasps = plans_grasps
+        self.samples: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def outcome(
+        self, rec: Mapping[str, Any], gt: Any, model: ObjectModel, centre: np.ndarray, gravity: np.ndarray
+    ) -> tuple[bool | None, str]:
+        """(success, reason) of the grasp the record plans for GT instance ``gt``; None: no grasps at all."""
+        if not self.plans_grasps:
+            return None, _NO_GRASPS
+        grasps = [g for g in rec.get("grasps", []) if g["obj_id"] == gt.obj_id]
+        if not grasps:
+            return False, "no grasp planned for this object"
+        return self.check(_best_grasp(grasps, centre), model, gt, gravity)
+
+    def check(self, best: Mapping[str, Any], model: ObjectModel, gt: Any, gravity: np.ndarray) -> tuple[bool, str]:
+        """(success, reason) of the grasp record ``best`` on GT instance ``gt``."""
+        from posekit.datasets.models import sample_points
+        from posekit.types import Grasp
+
+        if gt.obj_id not in self.samples:
+            self.samples[gt.obj_id] = sample_points(model, 20000, np.random.default_rng(gt.obj_id))
+        pts, normals = self.samples[gt.obj_id]
+        grasp = Grasp(
+            obj_id=best["obj_id"],
+            cam_from_gripper=np.asarray(best["cam_from_gripper"]),
+            approach=np.asarray(best["approach"]),
+            width=best["width"],
+            score=best["score"],
+            pre_grasp_cam_from_gripper=np.asarray(best["pre_grasp_cam_from_gripper"]),
+            kind=best.get("kind", "parallel"),
+        )
+        outcome = check_grasp(
+            grasp, model, gt.cam_from_obj, gravity, points_obj=pts, normals_obj=normals, gripper=self.gripper
+        )
+        return bool(outcome.success), outcome.reason
+
+
+def _best_grasp(grasps: Sequence[Mapping[str, Any]], centre: np.ndarray) -> Mapping[str, Any]:
+    """The best-scoring grasp among those within 2 cm of the one nearest ``centre`` (3,)."""
+    nearest = min(np.linalg.norm(np.asarray(g["cam_from_gripper"])[:3, 3] - centre) for g in grasps)
+    close = [g for g in grasps if np.linalg.norm(np.asarray(g["cam_from_gripper"])[:3, 3] - centre) <= nearest + 0.02]
+    return max(close, key=lambda g: g["score"])
+
+
+def _placement(rec: Mapping[str, Any], gt: Any, model: ObjectModel, centre: np.ndarray) -> tuple[bool, str]:
+    """(success, reason): the estimated pose of ``gt``'s object nearest its centre (3,), checked in the slot."""
+    poses = [p for p in rec.get("poses", []) if p["obj_id"] == gt.obj_id]
+    if not poses:
+        return False, "no pose estimated for this object"
+    est = min(poses, key=lambda p: np.linalg.norm(np.asarray(p["cam_from_obj"])[:3, 3] - centre))
+    placed = check_placement(np.asarray(est["cam_from_obj"]), gt.cam_from_obj, model, SLOT_CLEARANCE_M)
+    return bool(placed.success), placed.reason
+
+
+def _instance_outcome(
+    rec: Mapping[str, Any],
+    key: tuple[int, int],
+    index: int,
+    gt: Any,
+    model: ObjectModel | None,
+    gravity: np.ndarray,
+    checker: _GraspChecker,
+) -> InstanceOutcome:
+    """The outcome of valid GT instance ``index`` of frame ``key`` (gravity (3,) in the camera frame)."""
+    if model is None:
+        why = f"no model for obj_id {gt.obj_id}"
+        g_ok, g_why = (False, why) if checker.plans_grasps else (None, _NO_GRASPS)
+        return InstanceOutcome(key, index, gt.obj_id, g_ok, g_why, False, why)
+    centre = gt.cam_from_obj[:3, :3] @ model.center + gt.cam_from_obj[:3, 3]
+    p_ok, p_why = _placement(rec, gt, model, centre)
+    g_ok, g_why = checker.outcome(rec, gt, model, centre, gravity)
+    return InstanceOutcome(key, index, gt.obj_id, g_ok, g_why, p_ok, p_why)
 
 
 def grasp_outcomes(
@@ -246,66 +384,27 @@ def grasp_outcomes(
     models: Mapping[int, ObjectModel],
     *,
     gripper: ParallelGripper | None = None,
-) -> tuple[float | None, float | None, str | None]:
-    """Grasp and slot-placement success rates over the valid GT instances (a miss is a failure).
+) -> GraspOutcomes:
+    """Grasp and slot-placement outcomes of the valid GT instances, and their rates (a miss is a failure).
 
-    Each valid GT instance takes the best-scoring grasp (and pose) of its object whose position is
-    nearest its centre; the grasp is checked on the GT-posed mesh (:mod:`posekit.metrics.grasp`)
-    and the pose by the 2 mm slot. Returns (grasp rate, placement rate, reason the grasp rate is None).
+    Each instance takes the best-scoring grasp of its object near its centre, checked on the
+    GT-posed mesh, and the estimated pose nearest its centre, checked in the 2 mm slot.
     """
-    from posekit.datasets.models import sample_points
-    from posekit.types import Grasp
-
-    gripper = gripper or ParallelGripper()
-    samples: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    n_valid = grasp_ok = place_ok = 0
-    any_grasp = False
+    plans_grasps = any(rec.get("grasps") for rec in records if (rec["scene_id"], rec["im_id"]) in images)
+    checker = _GraspChecker(gripper or ParallelGripper(), plans_grasps)
+    instances = []
     for rec in records:
         key = (rec["scene_id"], rec["im_id"])
         if key not in images:
             continue
         _, gts, base_from_cam = images[key]
-        any_grasp |= bool(rec.get("grasps"))
         gravity = gravity_from_extrinsics(base_from_cam)
-        for _, gt in _valid_gts(gts):
-            n_valid += 1
-            model = models.get(gt.obj_id)
-            if model is None:
-                continue
-            centre = gt.cam_from_obj[:3, :3] @ model.center + gt.cam_from_obj[:3, 3]
-            poses = [p for p in rec.get("poses", []) if p["obj_id"] == gt.obj_id]
-            if poses:
-                est = min(poses, key=lambda p: np.linalg.norm(np.asarray(p["cam_from_obj"])[:3, 3] - centre))
-                place_ok += check_placement(
-                    np.asarray(est["cam_from_obj"]), gt.cam_from_obj, model, SLOT_CLEARANCE_M
-                ).success
-            grasps = [g for g in rec.get("grasps", []) if g["obj_id"] == gt.obj_id]
-            if not grasps:
-                continue
-            nearest = min(np.linalg.norm(np.asarray(g["cam_from_gripper"])[:3, 3] - centre) for g in grasps)
-            close = [
-                g for g in grasps if np.linalg.norm(np.asarray(g["cam_from_gripper"])[:3, 3] - centre) <= nearest + 0.02
-            ]
-            best = max(close, key=lambda g: g["score"])
-            if gt.obj_id not in samples:
-                samples[gt.obj_id] = sample_points(model, 20000, np.random.default_rng(gt.obj_id))
-            pts, normals = samples[gt.obj_id]
-            grasp = Grasp(
-                obj_id=best["obj_id"],
-                cam_from_gripper=np.asarray(best["cam_from_gripper"]),
-                approach=np.asarray(best["approach"]),
-                width=best["width"],
-                score=best["score"],
-                pre_grasp_cam_from_gripper=np.asarray(best["pre_grasp_cam_from_gripper"]),
-                kind=best.get("kind", "parallel"),
-            )
-            outcome = check_grasp(
-                grasp, model, gt.cam_from_obj, gravity, points_obj=pts, normals_obj=normals, gripper=gripper
-            )
-            grasp_ok += outcome.success
+        for index, gt in _valid_gts(gts):
+            instances.append(_instance_outcome(rec, key, index, gt, models.get(gt.obj_id), gravity, checker))
+    n_valid = len(instances)
     if n_valid == 0:
-        return None, None, "no valid ground-truth instance was evaluated"
-    placement = place_ok / n_valid
-    if not any_grasp:
-        return None, placement, "the pipeline plans no grasps"
-    return grasp_ok / n_valid, placement, None
+        return GraspOutcomes(None, None, "no valid ground-truth instance was evaluated", instances)
+    placement = sum(o.placement_ok for o in instances) / n_valid
+    if not plans_grasps:
+        return GraspOutcomes(None, placement, _NO_GRASPS, instances)
+    return GraspOutcomes(sum(o.grasp_ok is True for o in instances) / n_valid, placement, None, instances)

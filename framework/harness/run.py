@@ -1,13 +1,9 @@
 """``posekit run``: one pipeline over one dataset, streamed to disk frame by frame.
 
-Writes into ``out_dir``:
-- ``predictions.jsonl``: one record per frame (detections, poses, grasps, per-node seconds,
-  errors), flushed after every frame so that a crash loses only the frame in flight;
-- ``METHOD_DATASET-SPLIT.csv``: the BOP results file (METHOD is the pipeline name with
-  underscores turned into hyphens, as the BOP toolkit splits the file name on ``_``);
-- ``effective_config.json``: the pipeline as run, every default filled in.
-
-A frame that cannot be read is recorded with a ``dataset`` error and the run goes on.
+Writes ``predictions.jsonl`` (one record per frame, flushed as it finishes), the BOP results CSV
+``METHOD_DATASET-SPLIT.csv`` (METHOD without underscores, as the BOP toolkit splits the name on
+``_``) and ``effective_config.json``. A frame that cannot be read is recorded with a ``dataset``
+error and the run goes on.
 """
 
 from __future__ import annotations
@@ -15,7 +11,7 @@ from __future__ import annotations
 import json
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,7 +22,7 @@ from posekit.errors import DatasetError, InputError
 from posekit.harness.observers import ProgressObserver, StageTimer
 from posekit.registry import Registry, get_registry
 from posekit.runner import FrameResult, Pipeline, load_pipeline
-from posekit.types import FrameId
+from posekit.types import Frame, FrameId
 
 __all__ = ["RunSummary", "bop_dataset_name", "bop_method_name", "run_pipeline_on_dataset"]
 
@@ -87,6 +83,44 @@ def csv_rows(result: FrameResult) -> Iterator[dict[str, Any]]:
         }
 
 
+def _frame_keys(dataset: Any, root: str | Path, *, targets_only: bool, limit: int | None) -> list[FrameId]:
+    """The frames to run: all, or those the BOP19 targets name, then the first ``limit``."""
+    keys = list(dataset.keys())
+    if targets_only:
+        targets = dataset.targets()
+        if targets is None:
+            raise DatasetError("no test_targets_bop19.json", path=str(root))
+        wanted = {(t["scene_id"], t["im_id"]) for t in targets}
+        keys = [k for k in keys if (k.scene_id, k.im_id) in wanted]
+    if limit is not None:
+        keys = keys[: max(0, limit)]
+    return keys
+
+
+def _run_frame(
+    dataset: Any,
+    key: FrameId,
+    name: str,
+    run_frame: Callable[[Frame], FrameResult],
+    handle: Any,
+    summary: RunSummary,
+    observer: ProgressObserver,
+) -> list[dict[str, Any]]:
+    """Run one frame, append its record and count it; returns its BOP results rows."""
+    summary.frames += 1
+    try:
+        frame = dataset.frame(key)
+    except (DatasetError, InputError) as err:
+        summary.frames_with_errors += 1
+        write_jsonl_record(handle, _frame_error_record(name, key, err))
+        observer.posekit_frame_finished(pipeline=name, frame_id=key, result=None)
+        return []
+    result = run_frame(frame)
+    summary.frames_with_errors += bool(result.errors)
+    write_jsonl_record(handle, result.to_record())
+    return list(csv_rows(result))
+
+
 def run_pipeline_on_dataset(
     pipeline: str | Path | Pipeline,
     *,
@@ -114,15 +148,7 @@ def run_pipeline_on_dataset(
     pipe = pipeline if isinstance(pipeline, Pipeline) else load_pipeline(pipeline, registry=registry)
     dataset = BopDataset(dataset_root, split=split, split_type=split_type, base_from_cam=base_from_cam)
     models = load_models(models_dir) if models_dir is not None else dataset.models()
-    keys = list(dataset.keys())
-    if targets_only:
-        targets = dataset.targets()
-        if targets is None:
-            raise DatasetError("no test_targets_bop19.json", path=str(dataset_root))
-        wanted = {(t["scene_id"], t["im_id"]) for t in targets}
-        keys = [k for k in keys if (k.scene_id, k.im_id) in wanted]
-    if limit is not None:
-        keys = keys[: max(0, limit)]
+    keys = _frame_keys(dataset, dataset_root, targets_only=targets_only, limit=limit)
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -145,19 +171,9 @@ def run_pipeline_on_dataset(
     registry.pm.register(observer)
     try:
         with observer, open(summary.predictions_path, "w", encoding="utf-8") as handle:
+            run_frame = isolated if isolated is not None else (lambda frame: pipe(frame, models))
             for key in keys:
-                summary.frames += 1
-                try:
-                    frame = dataset.frame(key)
-                except (DatasetError, InputError) as err:
-                    summary.frames_with_errors += 1
-                    write_jsonl_record(handle, _frame_error_record(pipe.name, key, err))
-                    observer.posekit_frame_finished(pipeline=pipe.name, frame_id=key, result=None)
-                    continue
-                result = isolated(frame) if isolated is not None else pipe(frame, models)
-                summary.frames_with_errors += bool(result.errors)
-                write_jsonl_record(handle, result.to_record())
-                rows.extend(csv_rows(result))
+                rows.extend(_run_frame(dataset, key, pipe.name, run_frame, handle, summary, observer))
     finally:
         registry.pm.unregister(observer)
         registry.pm.unregister(timer)

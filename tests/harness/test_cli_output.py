@@ -79,7 +79,7 @@ def test_results_table_is_readable_at_80_columns(monkeypatch: pytest.MonkeyPatch
 
 def test_results_table_without_the_count_and_on_a_wide_terminal(monkeypatch: pytest.MonkeyPatch) -> None:
     narrow = render(metrics(), 80, monkeypatch)
-    assert "w/o results" not in narrow  # an older metrics.json: no such row
+    assert "w/o results" not in narrow  # a bench entry has no such count: no such row
     wide = render(metrics(), 200, monkeypatch)
     assert "…" not in wide
     lines = {ln.split("│")[1].strip(): ln for ln in wide.splitlines() if ln.startswith("│")}
@@ -144,3 +144,11 @@ def test_bench_says_what_runs_after_the_progress_bars(
     assert "writing the report" in messages and any(m.startswith("writing the report: ") for m in messages)
     out, err = capfd.readouterr()
     assert out == "" and err == ""  # progress=False (piped): nothing printed
+
+
+def test_bench_names_its_folder_and_main_files_on_one_line() -> None:
+    out = Path("/tmp/bench-out")
+    plots = [out / "plots" / f"{stem}.png" for stem in ("cdf_te", "cdf_re", "accuracy_latency")]
+    line = cli._written(out, [out / "report.md", out / "report.html", *plots])
+    assert line == "wrote /tmp/bench-out: metrics.json, report.md, report.html, 3 images in plots/"
+    assert cli._written(out, []) == "wrote /tmp/bench-out: metrics.json"  # --no-report

@@ -410,9 +410,12 @@ def test_failed_grasps_and_placements_are_listed_with_reasons(
     entry, result = evaluate_pipeline(records["miss"], images, models, targets=dataset.targets())
     entry["frames_without_results"] = 1
     assert entry["grasp_success_rate"] == 0.0 and 0.0 < entry["placement_success_rate"] < 1.0
-    outs = instance_outcomes("miss", records["miss"], lambda k: dataset.frame(FrameId(*k), load_masks=False), models)
+    outs = result.instances  # the evaluation keeps each instance's outcome beside the rates
     assert len(outs) == 4 and all(o.grasp_ok is False for o in outs)
-    assert sum(o.placement_ok for o in outs) / 4 == entry["placement_success_rate"]  # the same checks as metrics.json
+    assert sum(o.placement_ok for o in outs) / 4 == entry["placement_success_rate"]
+    assert "instances" not in entry  # metrics.json keeps the rates only
+    frame = lambda k: dataset.frame(FrameId(*k), load_masks=False)  # noqa: E731
+    assert instance_outcomes("miss", records["miss"], frame, models) == outs
     metrics = {"dataset": "tiny", "split": "test", "frames": len(keys), "pipelines": {"miss": entry}}
     paths = write_reports(
         tmp_path, metrics=metrics, evaluations={"miss": result}, records=records, dataset=dataset, models=models,
@@ -424,7 +427,6 @@ def test_failed_grasps_and_placements_are_listed_with_reasons(
     assert "| miss | 000000/000000 | obj 1 | ✗ no contact: the fingers close on nothing | ✓ ok |" in section
     far = re.escape(str(keys[3]))
     assert re.search(rf"\| miss \| {far} \| obj 1 \| ✗ no contact[^|]*\| ✗ a corner moves [\d.]+ mm", section)
-    assert "disagree" not in section
     html_section = page.split('<h2 id="failures">', 1)[1].split("<h2>", 1)[0]
     assert "no contact: the fingers close on nothing" in html_section and str(keys[3]) in html_section
     rows = summary_rows(md)
