@@ -57,7 +57,7 @@ def test_wheel_layout_and_import(tmp_path) -> None:
     names = zipfile.ZipFile(wheel).namelist()
     assert "posekit/registry.yaml" in names
     assert "posekit/plugins/detectors/ground_truth.py" in names
-    assert "posekit/cli.py" in names
+    assert "posekit/cli/__init__.py" in names and "posekit/cli/__main__.py" in names
     assert "posekit/pipelines/paper000_fibonacci_icp.yaml" in names
     assert not any(n.startswith(("framework/", "plugins/")) for n in names)
     assert zipfile.ZipFile(wheel).read("posekit/registry.yaml") == (ROOT / "registry.yaml").read_bytes()

@@ -42,8 +42,7 @@ def metrics(**extra: Any) -> dict[str, Any]:
 
 def render(m: dict[str, Any], width: int, monkeypatch: pytest.MonkeyPatch) -> str:
     console = Console(file=io.StringIO(), width=width, color_system=None)
-    monkeypatch.setattr(cli, "out_console", console)
-    cli._print_metrics(m)
+    cli._print_metrics(m, console=console)
     return console.file.getvalue()
 
 

@@ -1,0 +1,56 @@
+"""``posekit train``: learned detectors and keypoint models, trained with torch and exported to ONNX."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from posekit.cli.app import EXIT_INPUT, app, err_console, out_console
+
+# ---------------------------------------------------------------------------------------------
+# train
+# ---------------------------------------------------------------------------------------------
+
+
+@app.command("train")
+def train_cmd(
+    kind: Annotated[str, typer.Argument(metavar="KIND", help="detector or keypoints")],
+    out: Annotated[Path, typer.Option(help="model folder: model.onnx, model.json, curve.png, checkpoint.pt")],
+    models: Annotated[Path | None, typer.Option(help="BOP models folder or meshes (default: the scenario's)")] = None,
+    scenario: Annotated[str | None, typer.Option(help="validate on rendered scenes of it, e.g. retail-fallen")] = None,
+    epochs: Annotated[int, typer.Option(min=1, help="epochs")] = 20,
+    size: Annotated[str, typer.Option(help="size preset: nano or small")] = "nano",
+    seed: Annotated[int, typer.Option(min=0, help="seed of the weights, the data and the order")] = 0,
+    resume: Annotated[bool, typer.Option(help="continue the run in OUT from its last checkpoint")] = False,
+    threads: Annotated[int | None, typer.Option(min=1, help="torch threads (default: torch's choice)")] = None,
+    images_per_epoch: Annotated[int, typer.Option(min=1, help="generated training images per epoch")] = 2000,
+    imgsz: Annotated[int, typer.Option(min=32, help="square network input, px (a multiple of 32)")] = 416,
+    batch: Annotated[int, typer.Option(min=1, help="images per optimiser step")] = 16,
+    workers: Annotated[int, typer.Option(min=0, help="data-generating processes (0: in the trainer)")] = 2,
+) -> None:
+    """Train a YOLO-style detector or keypoint model from meshes on the CPU; write model.onnx + model.json."""
+    try:
+        import onnx  # noqa: F401
+        import torch  # noqa: F401
+    except ImportError as err:
+        err_console.print(f"error: posekit train needs torch and onnx ({err.name} is missing): install the learn "
+                          "extra, pip install 'posekit[learn]'", highlight=False, markup=False)  # fmt: skip
+        raise typer.Exit(EXIT_INPUT) from err
+    from posekit.learn.train import TrainConfig, resolve_source, run_training
+
+    config = TrainConfig(kind=kind, size=size, epochs=epochs, images_per_epoch=images_per_epoch, batch=batch,
+                         imgsz=imgsz, seed=seed, threads=threads, workers=workers)  # fmt: skip
+    command = " ".join(
+        ["posekit", "train", kind, "--out", str(out)] + (["--models", str(models)] if models else [])
+        + (["--scenario", scenario] if scenario else []) + [f"--epochs={epochs}", f"--size={size}", f"--seed={seed}",
+        f"--images-per-epoch={images_per_epoch}", f"--imgsz={imgsz}", f"--batch={batch}"]
+    )  # fmt: skip
+    result = run_training(config, source=resolve_source(models, scenario), out_dir=out, scenario=scenario,
+                          resume=resume, progress=err_console.is_terminal, command=command)  # fmt: skip
+    last = result.history[-1] if result.history else {}
+    if last.get("val_map50") is not None:
+        out_console.print(f"validation mAP@0.5 {last['val_map50']:.3f} after {len(result.history)} epochs")
+    for name in ("model.onnx", "model.json", "curve.png"):
+        out_console.print(f"wrote {out / name}", highlight=False)
