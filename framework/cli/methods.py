@@ -21,12 +21,16 @@ from posekit.errors import ConfigError, PosekitError
 
 @app.command("plugins")
 def plugins_cmd(
+    names: Annotated[
+        list[str] | None, typer.Argument(metavar="[METHOD]...", help="show these methods' params in full")
+    ] = None,
     stage: Annotated[
         str | None, typer.Option(help="only this stage: detector, estimator, refiner, grasper, selector")
     ] = None,
+    params: Annotated[bool, typer.Option("--params", help="every listed method's params in full")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="machine-readable output")] = False,
 ) -> None:
-    """List the registered methods with their stage, paper, needs and params."""
+    """List the registered methods (stage, paper, needs, summary); with METHOD or --params, their params."""
     from posekit.stages import STAGE_KINDS
 
     if stage is not None and stage not in STAGE_KINDS:
@@ -34,7 +38,7 @@ def plugins_cmd(
         if stage not in STAGE_KINDS:
             raise ConfigError(f"unknown stage {stage!r} (expected one of {', '.join(STAGE_KINDS)})", field="--stage")
     registry = _registry()
-    methods = registry.describe(stage)
+    methods = [registry.get(n).describe() for n in names] if names else registry.describe(stage)
     if as_json:
         payload = {
             "methods": methods,
@@ -42,15 +46,43 @@ def plugins_cmd(
         }
         sys.stdout.write(json.dumps(payload, indent=2) + "\n")
         return
-    table = Table(title="posekit methods", show_lines=False)
-    for col in ("name", "stage", "paper", "requires", "params (defaults)", "from", "summary"):
-        table.add_column(col, overflow="fold")
+    if not names:
+        _print_methods(methods)
+    if names or params:
+        for method in methods:
+            _print_params(method)
+
+
+def _print_methods(methods: list[dict]) -> None:
+    """One row per method, grouped by stage; the params are one count here (METHOD or --params shows them)."""
+    table = Table(title="posekit methods", show_lines=False, title_justify="left")
+    table.add_column("name", no_wrap=True)
+    table.add_column("paper", no_wrap=True)
+    table.add_column("requires")
+    table.add_column("summary", ratio=1)
+    stage = None
     for m in methods:
-        defaults = ", ".join(f"{k}={v}" for k, v in m["defaults"].items())
+        if m["stage"] != stage:
+            stage = m["stage"]
+            table.add_section()
+        origin = "" if m["distribution"] == "posekit" else f" [from {m['distribution']}]"
         table.add_row(
-            m["name"], m["stage"], m["paper"] or "-", ",".join(m["requires"]) or "-", defaults or "-",
-            m["distribution"], m["summary"],
+            m["name"], m["paper"] or "-", ", ".join(m["requires"]) or "-",
+            f"{m['summary']}{origin} ({len(m['defaults'])} params)",
         )  # fmt: skip
+    out_console.print(table)
+    out_console.print("params: posekit plugins METHOD (or --params)", highlight=False)
+
+
+def _print_params(method: dict) -> None:
+    """A method's params: name, default, and the one-line description with unit and paper value."""
+    props = method["params_schema"].get("properties", {})
+    table = Table(title=f"{method['name']} ({method['stage']}, paper {method['paper'] or '-'})", title_justify="left")
+    table.add_column("param", no_wrap=True)
+    table.add_column("default", overflow="fold", max_width=24)
+    table.add_column("what it is", ratio=1)
+    for key, default in method["defaults"].items():
+        table.add_row(key, json.dumps(default), props.get(key, {}).get("description", ""))
     out_console.print(table)
 
 
