@@ -47,6 +47,33 @@ def _csv_records(rows: list[dict[str, Any]], keys: list[Any]) -> tuple[list[dict
     return records, missing, n_timed
 
 
+def _unknown_rows(
+    rows: list[dict[str, Any]], dataset: Any, models: dict[int, Any]
+) -> tuple[list[dict[str, Any]], dict[str, int], list[dict[str, Any]]]:
+    """The rows naming a frame and an object of the dataset; the count of the others by what is
+    unknown (scene, image, object), and the first few of them as {line, reason}."""
+    from posekit.types import FrameId
+
+    scenes = {k.scene_id for k in dataset.keys()}
+    known: list[dict[str, Any]] = []
+    counts = {"scene": 0, "image": 0, "object": 0}
+    first: list[dict[str, Any]] = []
+    for row in rows:
+        if row["scene_id"] not in scenes:
+            kind, reason = "scene", f"scene {row['scene_id']}"
+        elif FrameId(row["scene_id"], row["im_id"]) not in dataset:
+            kind, reason = "image", f"scene {row['scene_id']} image {row['im_id']}"
+        elif row["obj_id"] not in models:
+            kind, reason = "object", f"object {row['obj_id']}"
+        else:
+            known.append(row)
+            continue
+        counts[kind] += 1
+        if len(first) < _FIRST_MISSING:
+            first.append({"line": row.get("line"), "reason": reason})
+    return known, counts, first
+
+
 def _no_time_reason(n_with_rows: int) -> str:
     """Why the times are null when no frame of the CSV has a known time."""
     if n_with_rows == 0:
@@ -76,9 +103,11 @@ def evaluate_csv(
     from posekit.datasets.bop import BopDataset, read_results_csv
 
     path = Path(results_csv)
-    rows = read_results_csv(path)
-    method = path.stem.split("_")[0]
+    # the dataset (its targets included) is checked before the CSV
     dataset = BopDataset(dataset_root, split=split, split_type=split_type)
+    models = dataset.models()
+    rows, unknown, unknown_first = _unknown_rows(read_results_csv(path), dataset, models)
+    method = path.stem.split("_")[0]
     targets = dataset.targets()
     keys = dataset.keys()
     if targets is not None:
@@ -87,7 +116,7 @@ def evaluate_csv(
         keys = [k for k in keys if (k.scene_id, k.im_id) in targeted]
     records, missing, n_timed = _csv_records(rows, keys)
     images = load_eval_images(dataset, keys)
-    entry, _ = evaluate_pipeline(records, images, dataset.models(), targets=targets, with_detections=False)
+    entry, _ = evaluate_pipeline(records, images, models, targets=targets, with_detections=False)
     entry["time_ms"]["stages"] = {}
     entry["reasons"]["time_ms.stages"] = "a results CSV has only whole-image times"
     if n_timed == 0:
@@ -96,6 +125,8 @@ def evaluate_csv(
     entry["frames_without_results"] = len(missing)
     entry["frames_without_results_first"] = missing[:_FIRST_MISSING]
     entry["frames_timed"] = n_timed
+    entry["rows_unknown"] = unknown
+    entry["rows_unknown_first"] = unknown_first
     metrics = {
         "dataset": bop_dataset_name(Path(dataset_root)),
         "split": split if split_type is None else f"{split}_{split_type}",
@@ -108,7 +139,8 @@ def evaluate_csv(
 
 
 def csv_warnings(metrics: dict[str, Any]) -> list[str]:
-    """One line per caveat of an :func:`evaluate_csv` result: frames without rows, images without a time."""
+    """One line per caveat of an :func:`evaluate_csv` result: frames without rows, rows naming no
+    frame or object of the dataset, images without a time."""
     lines = []
     for entry in metrics.get("pipelines", {}).values():
         frames = entry.get("frames", 0)
@@ -122,6 +154,7 @@ def csv_warnings(metrics: dict[str, Any]) -> list[str]:
                 f"{missing} of {frames} frames have no results in the CSV ({first}{more}); "
                 "they count as misses for AR, as in BOP, and are left out of the times"
             )
+        lines.extend(_unknown_warning(entry))
         with_rows = frames - missing
         untimed = with_rows - entry.get("frames_timed", with_rows)
         if untimed and with_rows:
@@ -130,3 +163,19 @@ def csv_warnings(metrics: dict[str, Any]) -> list[str]:
                 f"the times cover the other {with_rows - untimed}"
             )
     return lines
+
+
+def _unknown_warning(entry: dict[str, Any]) -> list[str]:
+    """The line for the CSV rows that name no frame or object of the dataset (none when all are known)."""
+    counts = entry.get("rows_unknown") or {}
+    total = sum(counts.values())
+    if not total:
+        return []
+    nonzero = [(kind, n) for kind, n in counts.items() if n]
+    parts = [f"{n} {'with ' if i == 0 else ''}an unknown {kind}" for i, (kind, n) in enumerate(nonzero)]
+    first = ", ".join(f"line {u['line']}: {u['reason']}" for u in entry.get("rows_unknown_first", [])[:3])
+    more = ", ..." if total > 3 else ""
+    return [
+        f"{total} rows of the CSV name no frame or object of the dataset ({', '.join(parts)}; {first}{more}); "
+        "they are left out of the evaluation"
+    ]

@@ -399,8 +399,65 @@ def test_malformed_json_names_the_path(dataset_root):
     assert [k.scene_id for k in ds.keys()] == [2, 2, 2]
     edit_json(targets, lambda t: t[1].update(obj_id=None))
     with pytest.raises(DatasetError, match="expected an integer") as err:
-        ds.targets()
+        BopDataset(dataset_root, scene_ids=[2])
     assert err.value.field == "1.obj_id"
+
+
+@pytest.mark.parametrize(
+    ("edit", "field", "message"),
+    [
+        (lambda t: t.__setitem__(0, [1, 2]), "0", "expected an object"),
+        (lambda t: t[2].update(scene_id="1"), "2.scene_id", "expected an integer"),
+        (lambda t: t[2].update(im_id=True), "2.im_id", "expected an integer"),
+        (lambda t: t[1].update(im_id=-3), "1.im_id", "expected an integer >= 0, got -3"),
+        (lambda t: t[1].update(inst_count=0), "1.inst_count", "expected an integer >= 1, got 0"),
+        (lambda t: t.append(dict(t[0])), "last", "same scene_id, im_id and obj_id as entry 0"),
+    ],
+)
+def test_malformed_targets_are_found_when_the_dataset_opens(dataset_root, edit, field, message):
+    # run and bench open the dataset before any frame runs: a broken targets file stops them there
+    path = dataset_root / "test_targets_bop19.json"
+    edit_json(path, edit)
+    with pytest.raises(DatasetError, match=message) as err:
+        BopDataset(dataset_root)
+    if field == "last":
+        field = str(len(json.loads(path.read_text())) - 1)
+    assert err.value.path == str(path) and err.value.field == field
+
+
+def test_targets_file_that_is_not_a_list_or_not_json(dataset_root):
+    path = dataset_root / "test_targets_bop19.json"
+    path.write_text('{"im_id": 0}')
+    with pytest.raises(DatasetError, match="expected a list, got dict") as err:
+        BopDataset(dataset_root)
+    assert err.value.path == str(path)
+    path.write_bytes(b"\xff\xfe[")
+    with pytest.raises(DatasetError, match="cannot read") as err:
+        BopDataset(dataset_root)
+    assert err.value.path == str(path)
+
+
+def test_targets_are_read_once_and_copied(dataset_root):
+    ds = BopDataset(dataset_root)
+    first = ds.targets()
+    first[0]["obj_id"] = 99
+    (dataset_root / "test_targets_bop19.json").unlink()
+    assert ds.targets()[0]["obj_id"] == 1
+
+
+def test_unicode_digit_folders_and_keys_are_not_scenes(dataset_root):
+    # '٠٠٠٠٠٠' (Arabic-Indic digits) passes str.isdigit() and int() reads it as 0
+    split = dataset_root / "test"
+    fake = split / ("\u0660" * 5 + "\u0661")  # int() gives 1: scene 1 would be read twice
+    fake.mkdir()
+    (fake / "scene_camera.json").write_text((split / "000001" / "scene_camera.json").read_text())
+    ds = BopDataset(dataset_root)
+    assert [k.scene_id for k in ds.keys()] == [1, 1, 1, 2, 2, 2]
+    path = split / "000001" / "scene_camera.json"
+    edit_json(path, lambda cams: cams.update({"\u0661": cams["0"]}))
+    with pytest.raises(DatasetError, match="expected an integer image id key") as err:
+        BopDataset(dataset_root)
+    assert err.value.path == str(path) and err.value.field == "\u0661"
 
 
 def test_missing_scene_ids_and_unknown_frame(dataset_root):
@@ -519,3 +576,33 @@ def test_results_csv_name():
 
 def test_module_exports():
     assert set(bop.__all__) >= {"BopDataset", "BopWriter", "read_results_csv", "write_results_csv", "results_csv_name"}
+
+
+def test_results_csv_bad_bytes_and_rows_name_the_file_and_line(tmp_path):
+    eye = "1 0 0 0 1 0 0 0 1,0 0 500"
+    path = tmp_path / "r.csv"
+    path.write_bytes(f"scene_id,im_id,obj_id,score,R,t,time\n1,0,3,0.5,{eye},0.1\n".encode() + b"1,\xff\xfe,3\n")
+    with pytest.raises(DatasetError, match="not UTF-8 text") as err:
+        read_results_csv(path)
+    assert err.value.path == str(path) and err.value.field == "line 3"
+    # a rotation that is not one is named by its line, not by its index among the estimates
+    path.write_text(f"1,0,3,0.5,{eye},0.1\n1,0,3,0.5,2 0 0 0 1 0 0 0 1,0 0 500,0.1\n")
+    with pytest.raises(DatasetError, match="not a proper rotation") as err:
+        read_results_csv(path)
+    assert err.value.path == str(path) and err.value.field == "line 2.R"
+    # Unicode digits, which int() would take, and a field past the csv module's size limit
+    path.write_text(f"\u0661,0,3,0.5,{eye},0.1\n")
+    with pytest.raises(DatasetError, match="bad number") as err:
+        read_results_csv(path)
+    assert err.value.field == "line 1"
+    path.write_text(f"1,0,3,0.5,{eye},0.1\n1,0,3,{'9' * 200_000},{eye},0.1\n")
+    with pytest.raises(DatasetError, match="line 2") as err:
+        read_results_csv(path)
+    assert err.value.path == str(path)
+
+
+def test_results_csv_with_a_utf8_bom_header(tmp_path):
+    path = tmp_path / "r.csv"
+    path.write_text("\ufeffscene_id,im_id,obj_id,score,R,t,time\n1,0,3,0.5,1 0 0 0 1 0 0 0 1,0 0 500,0.1\n")
+    (row,) = read_results_csv(path)
+    assert row["obj_id"] == 3 and row["cam_from_obj"][2, 3] == pytest.approx(0.5)

@@ -13,6 +13,7 @@ import pytest
 
 from posekit.datasets.bop import BopDataset
 from posekit.datasets.synth import generate
+from posekit.errors import DatasetError
 from posekit.harness.eval_csv import csv_warnings, evaluate_csv
 from posekit.harness.evaluate import strict_metrics, write_metrics_json
 
@@ -96,6 +97,30 @@ def test_frames_without_rows_are_misses_and_untimed(tmp_path, dataset, gt_rows, 
     (warning,) = csv_warnings({"pipelines": {"gt": entry}})
     assert warning.startswith("2 of 4 frames have no results in the CSV (scene 0 image 2, scene 0 image 3)")
     assert "misses for AR" in warning
+
+
+def test_rows_for_unknown_scenes_images_and_objects_are_counted_and_warned(tmp_path, dataset, gt_rows, full_entry):
+    csv = write_csv(tmp_path / "gt_retail-test.csv", gt_rows, {key: "0.5" for key in gt_rows})
+    eye = "1 0 0 0 1 0 0 0 1,0 0 500"
+    extra = [f"7,0,1,0.5,{eye},0.5", f"7,1,1,0.5,{eye},0.5", f"0,99,1,0.5,{eye},0.5", f"0,0,777,0.5,{eye},0.5"]
+    csv.write_text(csv.read_text() + "\n".join(extra) + "\n")
+    entry = evaluate_csv(csv, dataset_root=dataset, out_dir=tmp_path / "out")["pipelines"]["gt"]
+    assert entry["rows_unknown"] == {"scene": 2, "image": 1, "object": 1}
+    assert entry["rows_unknown_first"][0] == {"line": len(csv.read_text().splitlines()) - 3, "reason": "scene 7"}
+    # the known rows score as in the clean CSV
+    assert entry["AR"] == pytest.approx(full_entry["AR"]) and entry["n_targets"] == full_entry["n_targets"]
+    (warning,) = csv_warnings({"pipelines": {"gt": entry}})
+    assert warning.startswith("4 rows of the CSV name no frame or object of the dataset")
+    assert "2 with an unknown scene, 1 an unknown image, 1 an unknown object" in warning
+    assert f"line {entry['rows_unknown_first'][0]['line']}: scene 7" in warning
+
+
+def test_non_utf8_csv_is_a_dataset_error_naming_the_line(tmp_path, dataset, gt_rows) -> None:
+    csv = write_csv(tmp_path / "gt_retail-test.csv", gt_rows, {(0, 0): "0.5"})
+    csv.write_bytes(csv.read_bytes() + b"0,1,1,\xe9\n")
+    with pytest.raises(DatasetError, match="not UTF-8") as err:
+        evaluate_csv(csv, dataset_root=dataset, out_dir=tmp_path / "out")
+    assert err.value.path == str(csv) and err.value.field == f"line {len(csv.read_bytes().splitlines())}"
 
 
 def test_time_minus_one_is_unknown(tmp_path, dataset, gt_rows, full_entry) -> None:

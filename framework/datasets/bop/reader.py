@@ -18,8 +18,13 @@ from posekit.types import CameraIntrinsics, Frame, FrameId, GroundTruthInstance,
 _RGB_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 
 
+def _is_ascii_int(name: str) -> bool:
+    """True for ASCII digits only: str.isdigit() and int() also take '٠' or '１' (Unicode digits)."""
+    return name.isascii() and name.isdigit()
+
+
 def _int_key(key: str, *, path: Path) -> int:
-    if not key.isdigit():
+    if not _is_ascii_int(key):
         raise DatasetError(f"expected an integer image id key, got {key!r}", path=str(path), field=key)
     return int(key)
 
@@ -46,7 +51,8 @@ def _first_existing(folder: Path, stem: str, suffixes: Iterable[str]) -> Path | 
 def _imread(path: Path, *, field: str) -> np.ndarray:
     """Read an image unchanged (cv2), raising DatasetError for a missing or undecodable file."""
     if not path.is_file():
-        raise DatasetError("image file not found", path=str(path), field=field)
+        what = "not a file" if path.exists() else "image file not found"
+        raise DatasetError(what, path=str(path), field=field)
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise DatasetError("cannot decode image", path=str(path), field=field)
@@ -95,9 +101,11 @@ class BopDataset:
             raise DatasetError(f"split folder not found (folders here: {found})", path=str(self.split_dir))
         wanted = None if scene_ids is None else {int(s) for s in scene_ids}
         scenes = sorted(
-            int(p.name)
-            for p in self.split_dir.iterdir()
-            if p.is_dir() and p.name.isdigit() and (wanted is None or int(p.name) in wanted)
+            {
+                int(p.name)
+                for p in self.split_dir.iterdir()
+                if p.is_dir() and _is_ascii_int(p.name) and (wanted is None or int(p.name) in wanted)
+            }
         )
         if wanted is not None and set(scenes) != wanted:
             missing = sorted(wanted - set(scenes))
@@ -108,6 +116,8 @@ class BopDataset:
         self._keys = [FrameId(s, i) for s in scenes for i in sorted(self._camera[s])]
         self._gt: dict[int, dict[int, list[dict[str, Any]]] | None] = {}
         self._models: dict[int, ObjectModel] | None = None
+        # read and checked now, so that a broken targets file stops a run before its first frame
+        self._targets = self._read_targets()
 
     # ---- json files ------------------------------------------------------------------------
 
@@ -327,7 +337,7 @@ class BopDataset:
                 visib = _numbers([row["visib_fract"]], 1, path=info_path, field=f"{where}.visib_fract")[0]
             mask = None
             mask_path = mask_dir / f"{key.im_id:06d}_{idx:06d}.png"
-            if load_masks and mask_path.is_file():  # a mask is optional per instance
+            if load_masks and mask_path.exists():  # a mask is optional per instance
                 image = _imread(mask_path, field="mask_visib")
                 if image.ndim == 3:
                     image = image[:, :, 0]
@@ -352,7 +362,13 @@ class BopDataset:
         return self._models
 
     def targets(self) -> list[dict[str, int]] | None:
-        """``test_targets_bop19.json`` as a list of {im_id, inst_count, obj_id, scene_id}, or None."""
+        """``test_targets_bop19.json`` as a list of {im_id, inst_count, obj_id, scene_id}, or None.
+
+        The file is read and checked when the dataset is opened; this returns a copy.
+        """
+        return None if self._targets is None else [dict(row) for row in self._targets]
+
+    def _read_targets(self) -> list[dict[str, int]] | None:
         path = self.root / TARGETS_FILE
         if not path.is_file():
             return None
@@ -360,6 +376,7 @@ class BopDataset:
         if not isinstance(raw, list):
             raise DatasetError(f"expected a list, got {type(raw).__name__}", path=str(path))
         out = []
+        seen: dict[tuple[int, int, int], int] = {}
         for i, entry in enumerate(raw):
             if not isinstance(entry, dict):
                 raise DatasetError(f"expected an object, got {entry!r:.80}", path=str(path), field=str(i))
@@ -367,7 +384,16 @@ class BopDataset:
             for name in ("im_id", "inst_count", "obj_id", "scene_id"):
                 value = entry.get(name)
                 if isinstance(value, bool) or not isinstance(value, int):
-                    raise DatasetError(f"expected an integer, got {value!r}", path=str(path), field=f"{i}.{name}")
+                    raise DatasetError(f"expected an integer, got {value!r:.80}", path=str(path), field=f"{i}.{name}")
+                least = 1 if name == "inst_count" else 0
+                if value < least:
+                    raise DatasetError(
+                        f"expected an integer >= {least}, got {value}", path=str(path), field=f"{i}.{name}"
+                    )
                 row[name] = value
+            # a repeated target would count its instances twice in the AR denominator
+            first = seen.setdefault((row["scene_id"], row["im_id"], row["obj_id"]), i)
+            if first != i:
+                raise DatasetError(f"same scene_id, im_id and obj_id as entry {first}", path=str(path), field=str(i))
             out.append(row)
         return out

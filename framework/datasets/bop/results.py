@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 from collections.abc import Iterable, Mapping
@@ -75,52 +76,96 @@ def write_results_csv(path: str | os.PathLike[str], rows: Iterable[Mapping[str, 
     return out
 
 
+def _decode(path: Path) -> str:
+    """The file's text (UTF-8, an optional BOM dropped); DatasetError naming the line of a bad byte."""
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise DatasetError(f"cannot read: {err}", path=str(path)) from err
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        line = data[: err.start].count(b"\n") + 1
+        column = err.start - data.rfind(b"\n", 0, err.start)
+        raise DatasetError(
+            f"not UTF-8 text: byte {data[err.start]:#04x} at column {column}", path=str(path), field=f"line {line}"
+        ) from err
+
+
+def _ascii_int(text: str) -> int:
+    """An integer of ASCII digits (int() also takes Unicode digits and underscores)."""
+    body = text.strip()
+    digits = body[1:] if body[:1] in ("+", "-") else body
+    if not (digits.isascii() and digits.isdigit()):
+        raise ValueError(f"invalid integer {text!r:.40}")
+    return int(body)
+
+
+def _ascii_float(text: str) -> float:
+    if not text.isascii() or "_" in text:
+        raise ValueError(f"invalid number {text!r:.40}")
+    return float(text)
+
+
+def _parse_row(fields: list[str], *, path: Path, where: str) -> dict[str, Any]:
+    """One results row as a dict (pose in metres), or DatasetError naming ``where``."""
+    if len(fields) != 7:
+        raise DatasetError(f"expected 7 comma-separated fields, got {len(fields)}", path=str(path), field=where)
+    try:
+        scene_id, im_id, obj_id = (_ascii_int(v) for v in fields[:3])
+        score, seconds = _ascii_float(fields[3]), _ascii_float(fields[6])
+        rot = [_ascii_float(v) for v in fields[4].split()]
+        trans = [_ascii_float(v) for v in fields[5].split()]
+    except ValueError as err:
+        raise DatasetError(f"bad number: {err}", path=str(path), field=where) from err
+    if not math.isfinite(score):
+        raise DatasetError(f"expected a finite score, got {fields[3]!r}", path=str(path), field=f"{where}.score")
+    mat = np.eye(4)
+    mat[:3, :3] = _numbers(rot, 9, path=path, field=f"{where}.R").reshape(3, 3)
+    mat[:3, 3] = _numbers(trans, 3, path=path, field=f"{where}.t") / _MM
+    try:
+        check_rigid("R", mat)
+    except InputError as err:
+        raise DatasetError(str(err).split(": ", 1)[-1], path=str(path), field=f"{where}.R") from err
+    return {
+        "scene_id": scene_id,
+        "im_id": im_id,
+        "obj_id": obj_id,
+        "score": score,
+        "cam_from_obj": mat,
+        "time": seconds,
+    }
+
+
 def read_results_csv(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     """Read a BOP19 results CSV.
 
     Returns:
         dicts with scene_id, im_id, obj_id, score, cam_from_obj ((4, 4) metres, the rotation as
-        written — not re-orthonormalised) and time (seconds, as written: BOP's -1 means unknown,
-        and a nan or inf is kept, so callers treat a negative or non-finite time as unknown).
+        written — not re-orthonormalised), line (its line number in the file) and time (seconds,
+        as written: BOP's -1 means unknown, and a nan or inf is kept, so callers treat a negative
+        or non-finite time as unknown).
 
     Raises:
-        DatasetError: missing file, a malformed line or a non-finite score (the line named).
+        DatasetError: missing or non-UTF-8 file, a malformed line, a non-finite score or a
+            rotation that is not one (the file and line named).
     """
     path = Path(path)
     if not path.is_file():
         raise DatasetError("results file not found", path=str(path))
+    reader = csv.reader(io.StringIO(_decode(path), newline=""))
     out = []
-    with open(path, newline="", encoding="utf-8") as f:
-        for line_no, fields in enumerate(csv.reader(f), start=1):
-            if not fields or (len(fields) == 1 and not fields[0].strip()):
-                continue
-            if line_no == 1 and ",".join(fields).strip() == RESULTS_HEADER:
-                continue
-            where = f"line {line_no}"
-            if len(fields) != 7:
-                raise DatasetError(f"expected 7 comma-separated fields, got {len(fields)}", path=str(path), field=where)
-            try:
-                scene_id, im_id, obj_id = int(fields[0]), int(fields[1]), int(fields[2])
-                score, seconds = float(fields[3]), float(fields[6])
-                rot = [float(v) for v in fields[4].split()]
-                trans = [float(v) for v in fields[5].split()]
-            except ValueError as err:
-                raise DatasetError(f"bad number: {err}", path=str(path), field=where) from err
-            if not math.isfinite(score):
-                raise DatasetError(
-                    f"expected a finite score, got {fields[3]!r}", path=str(path), field=f"{where}.score"
-                )
-            mat = np.eye(4)
-            mat[:3, :3] = _numbers(rot, 9, path=path, field=f"{where}.R").reshape(3, 3)
-            mat[:3, 3] = _numbers(trans, 3, path=path, field=f"{where}.t") / _MM
-            out.append(
-                {
-                    "scene_id": scene_id,
-                    "im_id": im_id,
-                    "obj_id": obj_id,
-                    "score": score,
-                    "cam_from_obj": mat,
-                    "time": seconds,
-                }
-            )
+    while True:
+        try:
+            fields = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as err:
+            raise DatasetError(f"malformed CSV: {err}", path=str(path), field=f"line {reader.line_num}") from err
+        line_no = reader.line_num
+        if not fields or (len(fields) == 1 and not fields[0].strip()):
+            continue
+        if line_no == 1 and ",".join(fields).strip() == RESULTS_HEADER:
+            continue
+        out.append({**_parse_row(fields, path=path, where=f"line {line_no}"), "line": line_no})
     return out

@@ -45,6 +45,10 @@ def _read_json(path: Path) -> Any:
         ) from err
     except (OSError, UnicodeDecodeError) as err:
         raise DatasetError(f"cannot read: {err}", path=str(path)) from err
+    except RecursionError as err:  # json nests arrays by recursion: '[' * 100000
+        raise DatasetError("malformed JSON: nested too deeply", path=str(path)) from err
+    except ValueError as err:  # e.g. an integer of more than 4300 digits
+        raise DatasetError(f"malformed JSON: {err}", path=str(path)) from err
 
 
 def _numbers(value: Any, n: int | None, *, path: Path, field: str) -> np.ndarray:
