@@ -10,6 +10,8 @@ frame. The harness runs several of these side by side.
 from __future__ import annotations
 
 import multiprocessing as mp
+import re
+import signal
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from multiprocessing.connection import Connection
@@ -21,9 +23,49 @@ from posekit.runner import FrameResult, Pipeline, load_pipeline
 from posekit.stages import Models
 from posekit.types import Frame
 
-__all__ = ["IsolatedPipeline"]
+__all__ = ["IsolatedPipeline", "death_message", "is_infrastructure_error", "limit_memory", "parse_memory"]
 
 RegistryFactory = Callable[[], Registry]
+
+#: Messages of frames lost to the machinery, not the plugin (a dead or timed-out worker): retried on resume.
+WORKER_DIED = "worker process"
+TIMED_OUT = "timed out after"
+_INFRA_PREFIXES = (WORKER_DIED, TIMED_OUT, "worker died")
+
+_MEMORY_UNITS = {"": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+
+
+def is_infrastructure_error(message: object) -> bool:
+    """Whether a frame error means the worker was lost (killed, crashed, timed out) rather than the plugin failed."""
+    return isinstance(message, str) and message.startswith(_INFRA_PREFIXES)
+
+
+def parse_memory(text: str | int | None) -> int | None:
+    """Bytes of a memory size such as ``"2G"``, ``"512M"`` or ``1073741824`` (None: no limit)."""
+    from posekit.errors import ConfigError
+
+    if text is None or (isinstance(text, int) and not isinstance(text, bool) and text > 0):
+        return text
+    match = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([KMGT]?)i?B?\s*", str(text), flags=re.IGNORECASE)
+    size = int(float(match.group(1)) * _MEMORY_UNITS[match.group(2).upper()]) if match else 0
+    if size < 2**20:
+        raise ConfigError(
+            f"expected a memory size of at least 1M such as 2G or 512M, got {str(text)[:40]!r}",
+            field="--worker-memory",
+        )
+    return size
+
+
+def death_message(exitcode: int | None) -> str:
+    """How a worker process ended: the signal that killed it, or its exit code."""
+    if exitcode is not None and exitcode < 0:
+        try:
+            return f"{WORKER_DIED} killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            return f"{WORKER_DIED} killed by signal {-exitcode}"
+    if exitcode is None:
+        return f"{WORKER_DIED} died (exit status unknown)"
+    return f"{WORKER_DIED} died (exit code {exitcode})"
 
 
 class _NodeReporter:
@@ -37,10 +79,28 @@ class _NodeReporter:
         self.conn.send(("node", node))
 
 
-def _child_main(conn: Connection, config: dict[str, Any], models: Models, registry_factory: RegistryFactory) -> None:
+def limit_memory(memory_bytes: int | None) -> None:
+    """Cap this process's address space, so a leaking or greedy plugin gets a MemoryError, not the machine."""
+    if memory_bytes is None:
+        return
+    import resource
+
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    limit = memory_bytes if hard == resource.RLIM_INFINITY else min(memory_bytes, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+
+
+def _child_main(
+    conn: Connection,
+    config: dict[str, Any],
+    models: Models,
+    registry_factory: RegistryFactory,
+    memory_bytes: int | None = None,
+) -> None:
     registry = registry_factory()
     pipe = load_pipeline(config, registry=registry)
     registry.pm.register(_NodeReporter(conn), name="posekit-worker-reporter")
+    limit_memory(memory_bytes)  # after the imports: the cap is for the frames
     conn.send(("ready", None))
     while True:
         try:
@@ -68,6 +128,9 @@ class IsolatedPipeline:
         order: the nodes in topological order (to name the nodes a timed-out frame never ran).
         hook: a pluggy hook relay (``registry.hook``) on which this process's observers hear the
             child's node and frame events, replayed when each frame's result arrives.
+        memory_bytes: cap on the child's address space (``RLIMIT_AS``; None: no cap).
+        recycle_every: replace the child by a fresh one after this many frames (None: never),
+            so memory a plugin leaks is given back.
     """
 
     def __init__(
@@ -81,8 +144,14 @@ class IsolatedPipeline:
         startup_timeout_s: float = 120.0,
         order: Iterable[str] | None = None,
         hook: Any = None,
+        memory_bytes: int | None = None,
+        recycle_every: int | None = None,
     ) -> None:
         self.config = dict(config)
+        self.memory_bytes = memory_bytes
+        self.recycle_every = recycle_every if recycle_every is None or recycle_every > 0 else None
+        self.starts = 0  # children started
+        self._frames_in_child = 0
         self.order = list(order) if order is not None else list(self.config.get("nodes", {}))
         self.models = dict(models)
         self.timeout_s = timeout_s
@@ -109,7 +178,7 @@ class IsolatedPipeline:
         parent, child = self._ctx.Pipe()
         proc = self._ctx.Process(
             target=_child_main,
-            args=(child, self.config, self.models, self.registry_factory),
+            args=(child, self.config, self.models, self.registry_factory, self.memory_bytes),
             daemon=True,
             name=f"posekit-{self.name}",
         )
@@ -123,10 +192,12 @@ class IsolatedPipeline:
         except EOFError:
             proc.join(5)
             raise RuntimeError(
-                f"worker for pipeline {self.name!r} died while starting (exit code {proc.exitcode})"
+                f"worker for pipeline {self.name!r} did not start: {death_message(proc.exitcode)}"
             ) from None
         assert kind == "ready", kind
         self._proc, self._conn = proc, parent
+        self.starts += 1
+        self._frames_in_child = 0
         return parent
 
     def _kill(self) -> None:
@@ -149,17 +220,23 @@ class IsolatedPipeline:
             if not conn.poll(wait):
                 self._kill()
                 self.restarts += 1
-                return self._failed(frame, node, f"timed out after {self.timeout_s:g} s (frame limit)", start)
+                return self._failed(frame, node, f"{TIMED_OUT} {self.timeout_s:g} s (frame limit)", start)
             try:
                 kind, payload = conn.recv()
             except (EOFError, ConnectionError):
-                code = self._proc.exitcode if self._proc is not None else None
+                code = None
+                if self._proc is not None:
+                    self._proc.join(5)  # reap it: its exit code (or signal) is known only then
+                    code = self._proc.exitcode
                 self._kill()
                 self.restarts += 1
-                return self._failed(frame, node, f"worker process died (exit code {code})", start)
+                return self._failed(frame, node, death_message(code), start)
             if kind == "node":
                 node = payload
             elif kind == "result":
+                self._frames_in_child += 1
+                if self.recycle_every is not None and self._frames_in_child >= self.recycle_every:
+                    self.close()  # a fresh child takes the next frame
                 if self.hook is not None:
                     replay_hooks(self.hook, payload)
                 return payload

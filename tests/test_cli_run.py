@@ -72,3 +72,51 @@ def test_run_reports_bad_dataset_with_exit_2(tmp_path) -> None:
     )  # fmt: skip
     assert res.returncode == 2
     assert "nowhere" in res.stderr
+
+
+@pytest.mark.parametrize("command", ["run", "bench"])
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "-inf", "1e300"])
+def test_frame_timeout_must_be_a_positive_finite_number(tmp_path, capsys, command, value) -> None:
+    from posekit.cli import main
+
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text("name: p\nnodes:\n  detect: {uses: detectors.ground_truth}\n")
+    args = [command, str(pipe), "--dataset", str(tmp_path / "ds"), "--out", str(tmp_path / "o")]
+    assert main([*args, "--frame-timeout", value]) == 2
+    err = capsys.readouterr().err
+    assert "--frame-timeout" in err and "expected a number of seconds > 0" in err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("command", ["run", "bench", "eval"])
+def test_out_that_is_a_file_is_a_clear_error(tmp_path, capsys, command) -> None:
+    from posekit.cli import main
+
+    first = tmp_path / "p.yaml"
+    first.write_text("name: p\nnodes:\n  detect: {uses: detectors.ground_truth}\n")
+    taken = tmp_path / "taken.txt"
+    taken.write_text("keep me\n")
+    for out in (taken, taken / "sub"):
+        code = main([command, str(first), "--dataset", str(tmp_path / "ds"), "--out", str(out)])
+        err = capsys.readouterr().err
+        assert code == 2, err
+        assert "--out" in err and "is a file, not a folder" in err and "taken.txt" in err
+    assert taken.read_text() == "keep me\n"
+
+
+@pytest.mark.parametrize("command", ["run", "bench", "eval"])
+def test_malformed_targets_stop_before_any_frame(tmp_path, capsys, dataset, command) -> None:
+    from posekit.cli import main
+
+    targets = dataset / "test_targets_bop19.json"
+    targets.write_text(targets.read_text().replace('"inst_count": 1', '"inst_count": "one"', 1))
+    pipe = tmp_path / "p.yaml"
+    pipe.write_text("name: p\nnodes:\n  detect: {uses: detectors.ground_truth}\n")
+    csv = tmp_path / "p_toyset-test.csv"
+    csv.write_text("scene_id,im_id,obj_id,score,R,t,time\n")
+    first = csv if command == "eval" else pipe
+    out = tmp_path / "out"
+    assert main([command, str(first), "--dataset", str(dataset), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{targets}: 0.inst_count: expected an integer, got 'one'" in err
+    assert not list(tmp_path.rglob("predictions.jsonl")) and not list(tmp_path.rglob("metrics.json"))

@@ -24,6 +24,32 @@ EXTRINSICS_HELP = (
 )
 
 
+#: Upper bound of ``--frame-timeout`` (one week): larger values overflow the worker's wait.
+MAX_FRAME_TIMEOUT_S = 7 * 24 * 3600.0
+
+
+def _check_frame_timeout(value: float | None) -> float | None:
+    """``--frame-timeout``: None (no limit) or a finite number of seconds in (0, MAX_FRAME_TIMEOUT_S]."""
+    import math
+
+    if value is not None and not (math.isfinite(value) and 0 < value <= MAX_FRAME_TIMEOUT_S):
+        raise typer.BadParameter(
+            f"expected a number of seconds > 0 and at most {MAX_FRAME_TIMEOUT_S:g}, got {value!r} "
+            "(leave the option out for no limit)"
+        )
+    return value
+
+
+def _check_out_dir(value: Path) -> Path:
+    """``--out``: a folder, or a path that can become one (no file on the way)."""
+    probe = value
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise typer.BadParameter(f"{probe} is a file, not a folder")
+    return value
+
+
 def _extrinsics(path: Path | None) -> Any:
     if path is None:
         return None
@@ -36,12 +62,15 @@ def _extrinsics(path: Path | None) -> Any:
 def run_cmd(
     pipeline: Annotated[Path, typer.Argument(metavar="PIPELINE.yaml", help="pipeline YAML")],
     dataset: Annotated[Path, typer.Option(help="BOP dataset root (scenewise layout)")],
-    out: Annotated[Path, typer.Option(help="output folder")],
+    out: Annotated[Path, typer.Option(help="output folder", callback=_check_out_dir)],
     split: Annotated[str, typer.Option(help="split: test, val, train_pbr")] = "test",
     split_type: Annotated[str | None, typer.Option(help="split type, e.g. primesense")] = None,
     models: Annotated[Path | None, typer.Option(help="models folder (default: DATASET/models)")] = None,
     frame_timeout: Annotated[
-        float | None, typer.Option(help="per-frame limit in seconds; frames then run in a worker process")
+        float | None,
+        typer.Option(
+            help="per-frame limit in seconds; frames then run in a worker process", callback=_check_frame_timeout
+        ),
     ] = None,
     limit: Annotated[int | None, typer.Option(help="run only the first N frames")] = None,
     targets_only: Annotated[bool, typer.Option(help="only frames listed in test_targets_bop19.json")] = False,
@@ -269,17 +298,28 @@ def _written(out: Path, reports: list[Path]) -> str:
 def bench_cmd(
     pipelines: Annotated[list[Path], typer.Argument(metavar="PIPELINE.yaml", help="pipeline YAML files")],
     dataset: Annotated[Path, typer.Option(help="BOP dataset root")],
-    out: Annotated[Path, typer.Option(help="output folder")],
+    out: Annotated[Path, typer.Option(help="output folder", callback=_check_out_dir)],
     workers: Annotated[int, typer.Option(min=1, help="parallel worker processes (or Ray actors)")] = 1,
     executor: Annotated[str, typer.Option(help="local or ray")] = "local",
     resume: Annotated[bool, typer.Option(help="keep the frames already done in OUT and run the rest")] = False,
-    frame_timeout: Annotated[float | None, typer.Option(help="per-frame limit in seconds")] = None,
+    force: Annotated[
+        bool, typer.Option(help="with --resume: restart afresh a pipeline whose config changed since")
+    ] = False,
+    frame_timeout: Annotated[
+        float | None, typer.Option(help="per-frame limit in seconds", callback=_check_frame_timeout)
+    ] = None,
     ray_address: Annotated[str | None, typer.Option(help="Ray cluster address (default: start a local Ray)")] = None,
     split: Annotated[str, typer.Option(help="split: test, val, train_pbr")] = "test",
     split_type: Annotated[str | None, typer.Option(help="split type, e.g. primesense")] = None,
     limit: Annotated[int | None, typer.Option(help="only the first N frames")] = None,
     report: Annotated[bool, typer.Option(help="write report.md, report.html and plots")] = True,
     extrinsics: Annotated[Path | None, typer.Option(help=EXTRINSICS_HELP)] = None,
+    worker_memory: Annotated[
+        str | None, typer.Option(help="memory cap of each worker process, e.g. 2G or 512M (default: none)")
+    ] = None,
+    recycle_every: Annotated[
+        int | None, typer.Option(min=1, help="replace each worker process by a fresh one after N frames")
+    ] = None,
 ) -> None:
     """Run and evaluate several pipelines on the same frames; write metrics.json and the reports."""
     from posekit.harness.bench import run_bench
@@ -288,8 +328,10 @@ def bench_cmd(
         pipelines, dataset_root=dataset, out_dir=out, split=split, split_type=split_type, workers=workers,
         executor=executor, resume=resume, frame_timeout_s=frame_timeout, ray_address=ray_address, limit=limit,
         registry=_registry(), progress=err_console.is_terminal, reports=report,
-        base_from_cam=_extrinsics(extrinsics),
+        base_from_cam=_extrinsics(extrinsics), force=force, worker_memory=worker_memory, recycle_every=recycle_every,
     )  # fmt: skip
+    for line in result.warnings:
+        err_console.print(f"warning: {line}", highlight=False, markup=False, soft_wrap=True)
     _print_metrics(result.metrics)
     out_console.print(_written(out, result.reports), highlight=False)
 
@@ -298,7 +340,7 @@ def bench_cmd(
 def eval_cmd(
     results: Annotated[Path, typer.Argument(metavar="RESULTS.csv", help="BOP results CSV (METHOD_DATASET-SPLIT.csv)")],
     dataset: Annotated[Path, typer.Option(help="BOP dataset root")],
-    out: Annotated[Path, typer.Option(help="output folder for metrics.json")],
+    out: Annotated[Path, typer.Option(help="output folder for metrics.json", callback=_check_out_dir)],
     split: Annotated[str, typer.Option(help="split: test, val, train_pbr")] = "test",
     split_type: Annotated[str | None, typer.Option(help="split type, e.g. primesense")] = None,
 ) -> None:

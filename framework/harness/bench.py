@@ -2,11 +2,13 @@
 
 Writes ``metrics.json``, the report and, per pipeline, ``NAME/predictions.jsonl`` (appended and
 fsynced frame by frame, so ``resume=True`` runs only the frames not yet done), the effective
-config and the BOP results CSV. The layout: docs/methods/report.md.
+config with its hash (``config.sha256``: a changed pipeline is not resumed) and the BOP results
+CSV. The layout: docs/methods/report.md; what bad input does: docs/reliability.md.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from collections.abc import Sequence
@@ -20,11 +22,12 @@ from posekit.errors import ConfigError
 from posekit.harness.evaluate import evaluate_pipeline, load_eval_images, write_metrics_json
 from posekit.harness.executors import make_executor
 from posekit.harness.observers import ProgressObserver, StatusLine
-from posekit.harness.run import bop_dataset_name, bop_method_name, write_jsonl_record
+from posekit.harness.run import bop_dataset_name, bop_method_name, unlink_symlink, write_jsonl_record
 from posekit.metrics.grasp import ParallelGripper
 from posekit.registry import Registry, get_registry
 from posekit.runner import Pipeline, load_pipeline
 from posekit.stages import Grasper
+from posekit.worker import is_infrastructure_error, parse_memory
 
 __all__ = ["BenchResult", "read_records", "run_bench"]
 
@@ -34,11 +37,62 @@ class BenchResult:
     metrics: dict[str, Any]
     out_dir: Path
     reports: list[Path] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
 
-def read_records(path: Path, *, repair: bool = False) -> list[dict[str, Any]]:
-    """The complete JSON lines of a predictions file; ``repair`` truncates a torn last line."""
-    if not path.exists():
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_matrix(value: Any, shape: tuple[int, ...]) -> bool:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return arr.shape == shape and bool(np.isfinite(arr).all())
+
+
+#: What evaluation reads of each entry of a record's lists: key -> the shape of a number array (() a number).
+_ENTRY_FIELDS = {
+    "poses": {"obj_id": None, "score": (), "cam_from_obj": (4, 4)},
+    "detections": {"score": (), "bbox_xyxy": (4,)},
+    "grasps": {"obj_id": None, "score": (), "width": (), "cam_from_gripper": (4, 4), "approach": (3,),
+               "pre_grasp_cam_from_gripper": (4, 4)},
+}  # fmt: skip
+
+
+def _entry_ok(entry: Any, fields: dict[str, tuple[int, ...] | None]) -> bool:
+    if not isinstance(entry, dict):
+        return False
+    return all(
+        _is_int(entry.get(k)) if shape is None else _is_matrix(entry.get(k), shape) for k, shape in fields.items()
+    )
+
+
+def _parse_record(line: bytes) -> dict[str, Any] | None:
+    """One predictions line as a record, or None when it is not a record evaluation can read."""
+    try:
+        rec = json.loads(line)
+    except (ValueError, RecursionError):
+        return None
+    if not isinstance(rec, dict) or not (_is_int(rec.get("scene_id")) and _is_int(rec.get("im_id"))):
+        return None
+    if not isinstance(rec.get("errors", {}), dict) or not isinstance(rec.get("node_seconds", {}), dict):
+        return None
+    for key, fields in _ENTRY_FIELDS.items():
+        entries = rec.get(key, [])
+        if not isinstance(entries, list) or not all(_entry_ok(e, fields) for e in entries):
+            return None
+    return rec
+
+
+def read_records(path: Path, *, repair: bool = False, bad_lines: list[int] | None = None) -> list[dict[str, Any]]:
+    """The complete JSON lines of a predictions file; ``repair`` truncates a torn last line.
+
+    A complete line that is not a record is skipped (its frame counts as not done) and its
+    1-based number appended to ``bad_lines``.
+    """
+    if not path.exists() or path.is_symlink():
         return []
     data = path.read_bytes()
     end = data.rfind(b"\n") + 1
@@ -48,10 +102,68 @@ def read_records(path: Path, *, repair: bool = False) -> list[dict[str, Any]]:
             handle.flush()
             os.fsync(handle.fileno())
     records = []
-    for line in data[:end].splitlines():
-        if line.strip():
-            records.append(json.loads(line))
+    for number, line in enumerate(data[:end].split(b"\n"), 1):
+        if not line.strip():
+            continue
+        rec = _parse_record(line)
+        if rec is None:
+            if bad_lines is not None:
+                bad_lines.append(number)
+            continue
+        records.append(rec)
     return records
+
+
+def config_hash(pipe: Pipeline) -> str:
+    """SHA-256 of what decides a pipeline's results: its effective config without the file path and prose."""
+    return _hash_effective(pipe.effective_config())
+
+
+def _hash_effective(config: dict[str, Any]) -> str:
+    kept = {k: v for k, v in config.items() if k not in ("source", "description", "paper", "frame_timeout_s")}
+    text = json.dumps(kept, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+_HASH_FILE = "config.sha256"
+
+
+def _stored_hash(pdir: Path) -> str | None:
+    """The config hash the results in ``pdir`` were computed with (None: unknown)."""
+    path = pdir / _HASH_FILE
+    if path.is_file() and not path.is_symlink():
+        return path.read_text(encoding="utf-8", errors="replace").strip()
+    legacy = pdir / "effective_config.json"
+    if legacy.is_file() and not legacy.is_symlink():
+        try:
+            return _hash_effective(json.loads(legacy.read_text(encoding="utf-8")))
+        except (ValueError, AttributeError):
+            return None
+    return None
+
+
+def _check_resumable(out: Path, pipes: Sequence[Pipeline], *, force: bool) -> set[str]:
+    """Names of the pipelines whose results in ``out`` came from another config (restarted with ``force``).
+
+    Raises:
+        ConfigError: a pipeline changed since its results were written, and not ``force``.
+    """
+    changed = set()
+    for pipe in pipes:
+        pdir = out / pipe.name
+        if not (pdir / "predictions.jsonl").is_file():
+            continue
+        stored, now = _stored_hash(pdir), config_hash(pipe)
+        if stored is not None and stored != now:
+            if not force:
+                raise ConfigError(
+                    f"{pipe.spec.file or pipe.name}: pipeline {pipe.name!r} changed since its results in {pdir} were "
+                    f"written (config hash {stored[:12]}, now {now[:12]}); resuming would mix results of two "
+                    "configs. Use --resume --force to restart this pipeline afresh, or another --out",
+                    field="--resume",
+                )
+            changed.add(pipe.name)
+    return changed
 
 
 def _records_to_results(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -120,25 +232,62 @@ class _BenchSetup:
     frame_timeout_s: float | None = None
     ray_address: str | None = None
     progress: bool = False
+    memory_bytes: int | None = None
+    recycle_every: int | None = None
+    restart: set[str] = field(default_factory=set)  # pipelines resumed afresh (their config changed)
+    warnings: list[str] = field(default_factory=list)
+
+
+def _done_frames(setup: _BenchSetup, pipe: Pipeline, pred_path: Path) -> set[tuple[int, int]]:
+    """The frames of a resumed pipeline already done: not those lost to a worker, nor unreadable lines."""
+    bad: list[int] = []
+    records = _records_to_results(read_records(pred_path, repair=True, bad_lines=bad))
+    if bad:
+        lines = ", ".join(map(str, bad[:10])) + (" ..." if len(bad) > 10 else "")
+        setup.warnings.append(
+            f"{pred_path}: line(s) {lines} are not prediction records: skipped (a frame without a readable "
+            "record runs again)"
+        )
+    lost = {
+        (r["scene_id"], r["im_id"])
+        for r in records
+        if any(is_infrastructure_error(m) for m in (r.get("errors") or {}).values())
+    }
+    if lost:
+        setup.warnings.append(f"{pipe.name}: {len(lost)} frame(s) lost to a dead or timed-out worker: run again")
+    return {(r["scene_id"], r["im_id"]) for r in records} - lost
+
+
+def _prepare_pipeline_dir(setup: _BenchSetup, pipe: Pipeline, *, fresh: bool) -> Path:
+    """``OUT/NAME`` with the effective config and its hash, as a real folder (a planted link is replaced).
+
+    ``fresh`` deletes earlier predictions first, so they never sit beside another config's hash.
+    """
+    pdir = setup.out / pipe.name
+    unlink_symlink(pdir)
+    pdir.mkdir(parents=True, exist_ok=True)
+    for name in ("effective_config.json", _HASH_FILE, "predictions.jsonl"):
+        unlink_symlink(pdir / name)
+    if fresh:
+        (pdir / "predictions.jsonl").unlink(missing_ok=True)
+    (pdir / "effective_config.json").write_text(json.dumps(pipe.effective_config(), indent=2) + "\n")
+    (pdir / _HASH_FILE).write_text(config_hash(pipe) + "\n")
+    return pdir
 
 
 def _run_pipeline(setup: _BenchSetup, pipe: Pipeline, label: str) -> list[dict[str, Any]]:
     """Run one pipeline on the frames not done yet (all unless resuming); returns its records, by frame."""
     from posekit.datasets.bop import results_csv_name, write_results_csv
 
-    pdir = setup.out / pipe.name
-    pdir.mkdir(parents=True, exist_ok=True)
-    (pdir / "effective_config.json").write_text(json.dumps(pipe.effective_config(), indent=2) + "\n")
+    resume = setup.resume and pipe.name not in setup.restart
+    pdir = _prepare_pipeline_dir(setup, pipe, fresh=not resume)
     pred_path = pdir / "predictions.jsonl"
-    done: set[tuple[int, int]] = set()
-    if setup.resume:
-        done = {(r["scene_id"], r["im_id"]) for r in read_records(pred_path, repair=True)}
-    elif pred_path.exists():
-        pred_path.unlink()
+    done = _done_frames(setup, pipe, pred_path) if resume else set()
     todo = [k for k in setup.keys if (k.scene_id, k.im_id) not in done]
     timeout = setup.frame_timeout_s if setup.frame_timeout_s is not None else pipe.spec.config.frame_timeout_s
     runner = make_executor(
         setup.executor, pipe, setup.models, workers=setup.workers, timeout_s=timeout, ray_address=setup.ray_address,
+        memory_bytes=setup.memory_bytes, recycle_every=setup.recycle_every,
     )  # fmt: skip
     observer = ProgressObserver(len(todo), label, enabled=setup.progress)
     setup.registry.pm.register(observer)
@@ -152,6 +301,7 @@ def _run_pipeline(setup: _BenchSetup, pipe: Pipeline, label: str) -> list[dict[s
     wanted = {(k.scene_id, k.im_id) for k in setup.keys}
     records = [r for r in records if (r["scene_id"], r["im_id"]) in wanted]
     csv_name = results_csv_name(bop_method_name(pipe.name), setup.dataset_name, setup.split_name)
+    unlink_symlink(pdir / csv_name)
     write_results_csv(pdir / csv_name, _csv_rows_from_records(records))
     return records
 
@@ -176,8 +326,9 @@ def _evaluate_and_report(
             )
             metrics["pipelines"][pipe.name] = entry
             evaluations[pipe.name] = result
+        unlink_symlink(setup.out / "metrics.json")
         metrics = write_metrics_json(setup.out / "metrics.json", metrics)
-        bench = BenchResult(metrics=metrics, out_dir=setup.out)
+        bench = BenchResult(metrics=metrics, out_dir=setup.out, warnings=setup.warnings)
         if reports:
             status.update("writing the report")
             bench.reports = _write_reports(
@@ -197,9 +348,12 @@ def run_bench(
     workers: int = 1,
     executor: str = "local",
     resume: bool = False,
+    force: bool = False,
     frame_timeout_s: float | None = None,
     ray_address: str | None = None,
     limit: int | None = None,
+    worker_memory: str | int | None = None,
+    recycle_every: int | None = None,
     registry: Registry | None = None,
     progress: bool = False,
     reports: bool = True,
@@ -208,12 +362,19 @@ def run_bench(
 ) -> BenchResult:
     """Run, evaluate and report (see the module docstring); ``evaluate=False`` only runs.
 
-    ``base_from_cam`` (4, 4), when given, replaces every frame's extrinsics (see
+    ``resume`` keeps the frames done in ``out_dir`` (not those lost to a dead or timed-out worker)
+    and refuses a pipeline whose config changed since, unless ``force``, which restarts it.
+    ``worker_memory`` ("2G") caps each worker's memory; ``recycle_every`` replaces a worker after
+    that many frames. ``base_from_cam`` (4, 4), when given, replaces every frame's extrinsics (see
     :class:`posekit.datasets.bop.BopDataset`)."""
     from posekit.datasets.bop import BopDataset
 
     registry = registry or get_registry()
+    memory_bytes = parse_memory(worker_memory)
+    if recycle_every is not None and (isinstance(recycle_every, bool) or recycle_every < 1):
+        raise ConfigError(f"expected a positive number of frames, got {recycle_every!r}", field="--recycle-every")
     pipes = _load_pipelines(pipelines, registry)
+    restart = _check_resumable(Path(out_dir), pipes, force=force) if resume else set()
     dataset = BopDataset(dataset_root, split=split, split_type=split_type, base_from_cam=base_from_cam)
     keys = list(dataset.keys())
     if limit is not None:
@@ -225,14 +386,14 @@ def run_bench(
         dataset_name=bop_dataset_name(Path(dataset_root)),
         split_name=split if split_type is None else f"{split}_{split_type}", registry=registry,
         executor=executor, workers=workers, resume=resume, frame_timeout_s=frame_timeout_s, ray_address=ray_address,
-        progress=progress,
+        progress=progress, memory_bytes=memory_bytes, recycle_every=recycle_every, restart=restart,
     )  # fmt: skip
     all_records: dict[str, list[dict[str, Any]]] = {}
     for i, pipe in enumerate(pipes, 1):
         label = f"{pipe.name} ({i}/{len(pipes)})" if len(pipes) > 1 else pipe.name
         all_records[pipe.name] = _run_pipeline(setup, pipe, label)
     if not evaluate:
-        return BenchResult(metrics={}, out_dir=out)
+        return BenchResult(metrics={}, out_dir=out, warnings=setup.warnings)
     return _evaluate_and_report(setup, pipes, all_records, reports=reports)
 
 

@@ -28,6 +28,7 @@ __all__ = [
     "GraspOutcomes",
     "InstanceOutcome",
     "PipelineEvaluation",
+    "UnreadImage",
     "evaluate_pipeline",
     "grasp_outcomes",
     "known_seconds",
@@ -51,8 +52,35 @@ _ENTRY_KEYS = {
 SLOT_CLEARANCE_M = 0.002
 
 
+class UnreadImage(EvalImage):
+    """The ground truth of a frame whose images could not be read: every target in it is a miss.
+
+    Its camera and depth are placeholders (1×1), so it must never be paired with an estimate.
+    """
+
+
+def _unread_image(dataset: Any, key: FrameId) -> tuple[EvalImage, Any, Any] | None:
+    """An :class:`UnreadImage` from the frame's GT alone (None: the GT itself is unreadable or hidden)."""
+    from posekit.errors import DatasetError, InputError
+    from posekit.types import CameraIntrinsics
+
+    try:
+        gts = dataset._frame_gt(key, (0, 0), load_masks=False)
+    except (DatasetError, InputError, KeyError, TypeError, ValueError, AttributeError):
+        return None
+    if gts is None:
+        return None
+    camera = CameraIntrinsics(fx=1.0, fy=1.0, cx=0.0, cy=0.0, width=1, height=1)
+    image = UnreadImage(key.scene_id, key.im_id, camera, tuple(gts), np.zeros((1, 1), np.float32))
+    return image, tuple(gts), None
+
+
 def load_eval_images(dataset: Any, keys: Sequence[FrameId]) -> dict[tuple[int, int], tuple[EvalImage, Any, Any]]:
-    """(scene_id, im_id) -> (EvalImage with depth, GT instances, base_from_cam) for the readable frames."""
+    """(scene_id, im_id) -> (EvalImage with depth, GT instances, base_from_cam) of the frames with GT.
+
+    A frame whose images cannot be read but whose GT can gets an :class:`UnreadImage`, so its
+    targets stay in the denominators as misses instead of vanishing from them.
+    """
     from posekit.errors import DatasetError, InputError
 
     out = {}
@@ -60,7 +88,10 @@ def load_eval_images(dataset: Any, keys: Sequence[FrameId]) -> dict[tuple[int, i
         try:
             frame = dataset.frame(key, load_masks=False)
         except (DatasetError, InputError):
-            continue  # the run recorded this frame's error
+            unread = _unread_image(dataset, key)  # the run recorded this frame's error
+            if unread is not None:
+                out[(key.scene_id, key.im_id)] = unread
+            continue
         if frame.gt is None:
             continue
         out[(key.scene_id, key.im_id)] = (EvalImage.from_frame(frame), frame.gt, frame.base_from_cam)
@@ -207,7 +238,7 @@ class PipelineEvaluation(EvalResult):
 
 
 def _estimates(records: Sequence[Mapping[str, Any]], images: Mapping[tuple[int, int], Any]) -> list[EvalEstimate]:
-    """The poses of the records whose frame has ground truth, as BOP19 estimates."""
+    """The poses of the records whose frame has ground truth and was read, as BOP19 estimates."""
     return [
         EvalEstimate(
             scene_id=r["scene_id"],
@@ -217,7 +248,7 @@ def _estimates(records: Sequence[Mapping[str, Any]], images: Mapping[tuple[int, 
             cam_from_obj=np.asarray(p["cam_from_obj"], dtype=float),
         )
         for r in records
-        if (r["scene_id"], r["im_id"]) in images
+        if (r["scene_id"], r["im_id"]) in images and not isinstance(images[(r["scene_id"], r["im_id"])][0], UnreadImage)
         for p in r.get("poses", [])
     ]
 

@@ -22,7 +22,7 @@ from posekit.registry import get_registry
 from posekit.runner import FrameResult, Pipeline
 from posekit.stages import Models
 from posekit.types import Frame, FrameId
-from posekit.worker import IsolatedPipeline, replay_hooks
+from posekit.worker import TIMED_OUT, IsolatedPipeline, limit_memory, replay_hooks
 
 __all__ = ["FrameSource", "LocalExecutor", "RayExecutor", "failed_result", "make_executor"]
 
@@ -36,13 +36,28 @@ def failed_result(pipeline: str, key: FrameId, where: str, message: str) -> Fram
 
 
 class LocalExecutor:
-    """Frames of one pipeline over ``workers`` isolated worker processes."""
+    """Frames of one pipeline over ``workers`` isolated worker processes.
 
-    def __init__(self, pipeline: Pipeline, models: Models, *, workers: int = 1, timeout_s: float | None = None) -> None:
+    ``memory_bytes`` caps each worker's address space; ``recycle_every`` replaces a worker by a
+    fresh one after that many frames (see :class:`posekit.worker.IsolatedPipeline`).
+    """
+
+    def __init__(
+        self,
+        pipeline: Pipeline,
+        models: Models,
+        *,
+        workers: int = 1,
+        timeout_s: float | None = None,
+        memory_bytes: int | None = None,
+        recycle_every: int | None = None,
+    ) -> None:
         self.pipeline = pipeline
         self.models = models
         self.workers = max(1, int(workers))
         self.timeout_s = timeout_s
+        self.memory_bytes = memory_bytes
+        self.recycle_every = recycle_every
 
     def run(self, keys: Iterable[FrameId], read_frame: FrameSource) -> Iterator[FrameResult]:
         todo: queue.Queue[FrameId | None] = queue.Queue()
@@ -55,7 +70,10 @@ class LocalExecutor:
         name = self.pipeline.name
 
         def work() -> None:
-            iso = IsolatedPipeline.from_pipeline(self.pipeline, self.models, timeout_s=self.timeout_s, hook=None)
+            iso = IsolatedPipeline.from_pipeline(
+                self.pipeline, self.models, timeout_s=self.timeout_s, hook=None,
+                memory_bytes=self.memory_bytes, recycle_every=self.recycle_every,
+            )  # fmt: skip
             try:
                 while True:
                     try:
@@ -90,11 +108,12 @@ class LocalExecutor:
 class _RayPipelineActor:
     """Ray actor body: builds the pipeline once, then runs frames."""
 
-    def __init__(self, config: dict[str, Any], models: Models) -> None:
+    def __init__(self, config: dict[str, Any], models: Models, memory_bytes: int | None = None) -> None:
         from posekit.runner import load_pipeline
 
         self.pipe = load_pipeline(config, registry=get_registry())
         self.models = models
+        limit_memory(memory_bytes)
 
     def run(self, frame: Frame) -> FrameResult:
         result = self.pipe(frame, self.models)
@@ -113,6 +132,7 @@ class RayExecutor:
         workers: int = 1,
         timeout_s: float | None = None,
         address: str | None = None,
+        memory_bytes: int | None = None,
     ) -> None:
         try:
             import ray
@@ -128,12 +148,13 @@ class RayExecutor:
         self.models = models
         self.workers = max(1, int(workers))
         self.timeout_s = timeout_s
+        self.memory_bytes = memory_bytes
         self._actor_cls = ray.remote(num_cpus=1)(_RayPipelineActor)
         self._config = pipeline.spec.config.model_dump(mode="json")
         self._models_ref = ray.put(dict(models))
 
     def _new_actor(self) -> Any:
-        return self._actor_cls.remote(self._config, self._models_ref)
+        return self._actor_cls.remote(self._config, self._models_ref, self.memory_bytes)
 
     def run(self, keys: Iterable[FrameId], read_frame: FrameSource) -> Iterator[FrameResult]:
         ray = self.ray
@@ -178,9 +199,7 @@ class RayExecutor:
                         running.pop(ref)
                         ray.kill(actor)
                         idle.append(self._new_actor())
-                        result = failed_result(
-                            name, key, "frame", f"timed out after {self.timeout_s:g} s (frame limit)"
-                        )
+                        result = failed_result(name, key, "frame", f"{TIMED_OUT} {self.timeout_s:g} s (frame limit)")
                         result.seconds = now - start
                         replay_hooks(hook, result)
                         yield result
@@ -196,10 +215,17 @@ def make_executor(
     workers: int,
     timeout_s: float | None,
     ray_address: str | None = None,
+    memory_bytes: int | None = None,
+    recycle_every: int | None = None,
 ) -> LocalExecutor | RayExecutor:
-    """The executor named ``kind`` ("local" or "ray")."""
+    """The executor named ``kind`` ("local" or "ray"); Ray actors take the memory cap but are not recycled."""
     if kind == "local":
-        return LocalExecutor(pipeline, models, workers=workers, timeout_s=timeout_s)
+        return LocalExecutor(
+            pipeline, models, workers=workers, timeout_s=timeout_s, memory_bytes=memory_bytes,
+            recycle_every=recycle_every,
+        )  # fmt: skip
     if kind == "ray":
-        return RayExecutor(pipeline, models, workers=workers, timeout_s=timeout_s, address=ray_address)
+        return RayExecutor(
+            pipeline, models, workers=workers, timeout_s=timeout_s, address=ray_address, memory_bytes=memory_bytes
+        )
     raise ConfigError(f"unknown executor {kind!r} (expected local or ray)", field="--executor")

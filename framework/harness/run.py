@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +25,7 @@ from posekit.registry import Registry, get_registry
 from posekit.runner import FrameResult, Pipeline, load_pipeline
 from posekit.types import Frame, FrameId
 
-__all__ = ["RunSummary", "bop_dataset_name", "bop_method_name", "run_pipeline_on_dataset"]
+__all__ = ["RunSummary", "bop_dataset_name", "bop_method_name", "run_pipeline_on_dataset", "unlink_symlink"]
 
 
 @dataclass
@@ -47,6 +48,12 @@ def bop_dataset_name(dataset_root: Path) -> str:
     """The DATASET part of a BOP results file name (letters and digits only, as in 'lmo')."""
     name = re.sub(r"[^A-Za-z0-9]", "", Path(dataset_root).resolve().name)
     return name or "dataset"
+
+
+def unlink_symlink(path: Path) -> None:
+    """Remove a symbolic link at ``path`` (dangling or not), so what is written there stays inside the output folder."""
+    if path.is_symlink():
+        path.unlink()
 
 
 def write_jsonl_record(handle: Any, record: dict[str, Any]) -> None:
@@ -152,6 +159,8 @@ def run_pipeline_on_dataset(
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    for name in ("effective_config.json", "predictions.jsonl"):
+        unlink_symlink(out / name)
     (out / "effective_config.json").write_text(json.dumps(pipe.effective_config(), indent=2) + "\n")
     split_name = split if split_type is None else f"{split}_{split_type}"
     try:
@@ -169,17 +178,28 @@ def run_pipeline_on_dataset(
     rows: list[dict[str, Any]] = []
     observer = ProgressObserver(len(keys), pipe.name, enabled=progress)
     registry.pm.register(observer)
+    interrupted = False
     try:
         with observer, open(summary.predictions_path, "w", encoding="utf-8") as handle:
             run_frame = isolated if isolated is not None else (lambda frame: pipe(frame, models))
             for key in keys:
                 rows.extend(_run_frame(dataset, key, pipe.name, run_frame, handle, summary, observer))
+    except KeyboardInterrupt:
+        interrupted = True  # Ctrl-C: the finished frames' records are on disk; write their CSV below
     finally:
         registry.pm.unregister(observer)
         registry.pm.unregister(timer)
         if isolated is not None:
             isolated.close()
+    unlink_symlink(summary.csv_path)
     write_results_csv(summary.csv_path, rows)
     summary.node_median_ms = timer.median_ms(pipe.name)
     summary.node_errors = timer.error_counts(pipe.name)
+    if interrupted:
+        done = len(summary.predictions_path.read_text(encoding="utf-8").splitlines())
+        print(
+            f"interrupted: kept {done} of {len(keys)} frames in {summary.predictions_path} and {summary.csv_path}",
+            file=sys.stderr,
+        )
+        raise KeyboardInterrupt
     return summary

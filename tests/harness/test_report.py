@@ -431,3 +431,20 @@ def test_failed_grasps_and_placements_are_listed_with_reasons(
     assert "no contact: the fingers close on nothing" in html_section and str(keys[3]) in html_section
     rows = summary_rows(md)
     assert rows["miss"]["Frames without results"] == "1 of 4"
+
+
+def test_markdown_escapes_raw_html_from_plugin_errors(tiny: tuple[BopDataset, dict[str, Any]], tmp_path: Path) -> None:
+    dataset, bench = tiny
+    keys = dataset.keys()
+    evil = "RuntimeError: <script>alert(1)</script> <img src=x onerror=alert(2)> a|b"
+    records = {"evil": [record(k, [], errors={"estimate": evil}) for k in keys]}
+    entry, result = evaluate_pipeline(records["evil"], load_eval_images(dataset, keys), bench["models"])
+    metrics = {"dataset": "tiny", "split": "test", "frames": len(keys), "pipelines": {"evil": entry}}
+    write_reports(
+        tmp_path, metrics=metrics, evaluations={"evil": result}, records=records, dataset=dataset,
+        models=bench["models"],
+    )  # fmt: skip
+    md = (tmp_path / "report.md").read_text(encoding="utf-8")
+    assert "<script" not in md.lower() and "<img src=x" not in md
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in md and "a\\|b" in md
+    assert "<script" not in (tmp_path / "report.html").read_text(encoding="utf-8").lower()

@@ -35,6 +35,7 @@ from posekit.harness.report.tables import (
     table_html,
     table_markdown,
 )
+from posekit.harness.run import unlink_symlink
 from posekit.types import ObjectModel
 
 _CSS = """
@@ -74,6 +75,11 @@ _HOW_TO_READ = (
 )
 
 
+def _md_cell(text: Any) -> str:
+    """Text for a Markdown table cell: raw HTML escaped (Markdown renders it), pipes and newlines kept out."""
+    return html.escape(str(text)).replace("|", "\\|").replace("\n", " ")
+
+
 def _errors_markdown(rows: list[ErrorRow], totals: dict[str, int]) -> str:
     if not any(totals.values()):
         return "No frame recorded an error."
@@ -85,8 +91,8 @@ def _errors_markdown(rows: list[ErrorRow], totals: dict[str, int]) -> str:
         "|---|---|---|---|",
     ]
     for r in rows:
-        msg = r.message.replace("|", "\\|")
-        lines.append(f"| {r.pipeline} | {r.frame} | {r.node} | {msg} |")
+        cells = (_md_cell(r.pipeline), _md_cell(r.frame), _md_cell(r.node), _md_cell(r.message))
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -245,8 +251,11 @@ def _write_files(
 ) -> list[Path]:
     """Write report.md, report.html and plots/; returns their paths in that order."""
     plots = out / "plots"
+    unlink_symlink(plots)  # a planted link is replaced, never written through
     plots.mkdir(parents=True, exist_ok=True)
     md_path, html_path = out / "report.md", out / "report.html"
+    for path in (md_path, html_path, *(plots / im.filename for im in images)):
+        unlink_symlink(path)
     md_path.write_text(render_markdown(ctx, tables, images, errors), encoding="utf-8")
     html_path.write_text(render_html(ctx, tables, images, errors), encoding="utf-8")
     written = [md_path, html_path]
