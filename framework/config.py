@@ -22,11 +22,11 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StrictFloat, StrictInt, ValidationError, field_validator
 
 from posekit.errors import ConfigError, PluginError
 from posekit.registry import Registry
-from posekit.stages import Stage, format_validation_error
+from posekit.stages import Stage, format_validation_error, short_repr
 
 __all__ = [
     "NodeConfig",
@@ -40,6 +40,17 @@ __all__ = [
 
 PIPELINE_NODE = "pipeline"  # the "node" part of messages about top-level fields
 
+#: Limits on what a pipeline YAML may expand to: nesting depth and nodes after alias expansion.
+MAX_YAML_DEPTH = 50
+MAX_YAML_NODES = 1_000_000
+#: Seeds are non-negative and fit numpy's SeedSequence words; frame limits are at most a day.
+MAX_SEED = 2**63 - 1
+MAX_FRAME_TIMEOUT_S = 86_400.0
+#: Names the bench writes beside the pipelines' folders, so no pipeline may take them.
+RESERVED_NAMES = frozenset({"metrics.json", "report.md", "report.html", "plots", "effective_config.json"})
+_BOOL_TAG = "tag:yaml.org,2002:bool"
+_STR_TAG = "tag:yaml.org,2002:str"
+
 
 class NodeConfig(BaseModel):
     """One node: the method it uses, its params and the nodes whose outputs it consumes."""
@@ -49,7 +60,9 @@ class NodeConfig(BaseModel):
     uses: str = Field(description="registry name, e.g. refiners.projective_icp")
     inputs: list[str] = Field(default_factory=list, description="upstream node names")
     params: dict[str, Any] = Field(default_factory=dict, description="the method's Params")
-    seed: int | None = Field(default=None, description="overrides the pipeline seed for this node")
+    seed: StrictInt | None = Field(
+        default=None, ge=0, le=MAX_SEED, description="overrides the pipeline seed for this node"
+    )
 
 
 class OutputsConfig(BaseModel):
@@ -67,13 +80,22 @@ class PipelineConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", description="pipeline name, as its file")
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=100, description="pipeline name, as its file")
     description: str = ""
     paper: str | None = None
-    seed: int = 0
-    frame_timeout_s: float | None = Field(default=None, gt=0, description="per-frame limit in workers")
+    seed: StrictInt = Field(0, ge=0, le=MAX_SEED, description="base seed of every node")
+    frame_timeout_s: StrictFloat | None = Field(
+        default=None, gt=0, le=MAX_FRAME_TIMEOUT_S, allow_inf_nan=False, description="per-frame limit in workers, s"
+    )
     nodes: dict[str, NodeConfig] = Field(min_length=1)
     outputs: OutputsConfig = Field(default_factory=OutputsConfig)
+
+    @field_validator("name")
+    @classmethod
+    def _not_reserved(cls, name: str) -> str:
+        if name.lower() in RESERVED_NAMES:
+            raise ValueError(f"{short_repr(name)} is reserved for a bench output ({', '.join(sorted(RESERVED_NAMES))})")
+        return name
 
 
 @dataclass
@@ -94,18 +116,31 @@ class PipelineSpec:
 
 
 def read_yaml(path: str | Path) -> Any:
-    """``yaml.safe_load`` a file; ConfigError with the line number on a syntax error."""
+    """Read a pipeline file as UTF-8 YAML; ConfigError naming the line on any problem."""
     file = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        raw = Path(path).read_bytes()
     except OSError as err:
         raise ConfigError(f"cannot read: {err.strerror}", file=file) from err
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        line = raw[: err.start].count(b"\n") + 1
+        raise ConfigError(
+            f"not UTF-8 text: byte 0x{raw[err.start]:02x} at offset {err.start}; save the file as UTF-8",
+            file=file,
+            node=f"line {line}",
+        ) from err
     return parse_yaml(text, file=file)
 
 
 def parse_yaml(text: str, *, file: str = "<string>") -> Any:
+    """``yaml.safe_load`` with limits on nesting and alias expansion (see :class:`_PipelineLoader`)."""
+    loader = None
     try:
-        return yaml.safe_load(text)
+        _check_depth(text, file)
+        loader = _PipelineLoader(text)
+        data = loader.get_single_data()
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "yaml"
@@ -115,6 +150,74 @@ def parse_yaml(text: str, *, file: str = "<string>") -> Any:
         raise ConfigError(f"invalid YAML: {problem}", file=file, node=where) from err
     except yaml.YAMLError as err:
         raise ConfigError(f"invalid YAML: {err}", file=file) from err
+    except ValueError as err:  # a scalar the constructor cannot convert, such as a 5,000-digit integer
+        raise ConfigError(f"invalid YAML: {str(err)[:200]}", file=file) from err
+    except RecursionError as err:
+        raise ConfigError(f"invalid YAML: nested deeper than {MAX_YAML_DEPTH} levels", file=file) from err
+    finally:
+        if loader is not None:
+            loader.dispose()
+    _check_expansion(data, file)
+    return data
+
+
+class _PipelineLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]
+    """safe_load (libyaml when installed) with mapping keys such as ``on``/``yes`` read as strings."""
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        # YAML 1.1 reads a key `on:` or `no:` as a boolean; a pipeline's keys are names
+        self.flatten_mapping(node)
+        for key_node, _ in node.value:
+            if isinstance(key_node, yaml.ScalarNode) and key_node.tag == _BOOL_TAG:
+                key_node.tag = _STR_TAG
+        return super().construct_mapping(node, deep=deep)
+
+
+def _check_depth(text: str, file: str) -> None:
+    """ConfigError when collections nest deeper than :data:`MAX_YAML_DEPTH` (read as events, without recursion)."""
+    depth = 0
+    for event in yaml.parse(text, Loader=_PipelineLoader):
+        if isinstance(event, yaml.CollectionStartEvent):
+            depth += 1
+            if depth > MAX_YAML_DEPTH:
+                mark = event.start_mark
+                raise ConfigError(
+                    f"invalid YAML: nested deeper than {MAX_YAML_DEPTH} levels",
+                    file=file,
+                    node=f"line {mark.line + 1}, column {mark.column + 1}",
+                )
+        elif isinstance(event, yaml.CollectionEndEvent):
+            depth -= 1
+
+
+def _check_expansion(data: Any, file: str) -> None:
+    """ConfigError when aliases expand ``data`` past :data:`MAX_YAML_NODES` nodes or into a cycle."""
+    sizes: dict[int, int] = {}
+    open_ids: set[int] = set()
+    stack: list[tuple[Any, bool]] = [(data, False)]
+    while stack:
+        obj, done = stack.pop()
+        if not isinstance(obj, (dict, list)):
+            continue
+        children = [*obj.keys(), *obj.values()] if isinstance(obj, dict) else obj
+        key = id(obj)
+        if done:
+            open_ids.discard(key)
+            sizes[key] = 1 + sum(sizes.get(id(c), 1) for c in children)
+            if sizes[key] > MAX_YAML_NODES:
+                raise ConfigError(
+                    f"invalid YAML: aliases expand to more than {MAX_YAML_NODES} values "
+                    "(an alias bomb?); write the values out",
+                    file=file,
+                )
+            continue
+        if key in sizes:
+            continue
+        if key in open_ids:
+            raise ConfigError("invalid YAML: an alias refers to its own parent (a recursive structure)", file=file)
+        open_ids.add(key)
+        stack.append((obj, True))
+        stack.extend((c, False) for c in children if isinstance(c, (dict, list)) and id(c) not in sizes)
 
 
 def _suggest(name: str, options: list[str]) -> str:
@@ -141,7 +244,7 @@ def _check_nodes(raw_nodes: Any, err: _Problems) -> dict[str, NodeConfig]:
     for node_name, raw in raw_nodes.items():
         node_name = str(node_name)
         if not isinstance(raw, dict):
-            err(f"a node must be a mapping with 'uses', got {raw!r}", node_name, "uses")
+            err(f"a node must be a mapping with 'uses', got {short_repr(raw)}", node_name, "uses")
             continue
         try:
             nodes[node_name] = NodeConfig.model_validate(raw)
@@ -179,7 +282,7 @@ def _check_params(node_name: str, node: NodeConfig, cls: type[Stage], err: _Prob
             if unknown:
                 known = ", ".join(cls.Params.model_fields) or "none"
                 value = node.params.get(loc.split(".")[0])
-                msg = f"unknown parameter of {node.uses} (got {value!r}; known: {known})"
+                msg = f"unknown parameter of {node.uses} (got {short_repr(value)}; known: {known})"
             err(msg, node_name, f"params.{loc}")
 
 
@@ -205,7 +308,7 @@ def _check_graph(nodes: dict[str, NodeConfig], err: _Problems) -> list[str]:
     for node_name, node in nodes.items():
         for upstream in node.inputs:
             if upstream not in nodes:
-                err(f"unknown node {upstream!r}{_suggest(upstream, sorted(nodes))}", node_name, "inputs")
+                err(f"unknown node {short_repr(upstream)}{_suggest(upstream, sorted(nodes))}", node_name, "inputs")
             elif upstream == node_name:
                 err("a node cannot take its own output", node_name, "inputs")
     order, cycle = _toposort({n: [u for u in c.inputs if u in nodes] for n, c in nodes.items()})
@@ -240,7 +343,8 @@ def _node_output(
     for upstream, kind in kinds.items():
         if kind is not None and kind != cls.consumes:
             err(
-                f"{node.uses} consumes {cls.consumes}, but {upstream!r} ({nodes[upstream].uses}) produces {kind}",
+                f"{node.uses} consumes {cls.consumes}, "
+                f"but {short_repr(upstream)} ({nodes[upstream].uses}) produces {kind}",
                 node_name,
                 "inputs",
             )
@@ -275,9 +379,11 @@ def _choose_outputs(
         chosen = getattr(config.outputs, kind)
         if chosen is not None:
             if chosen not in nodes:
-                err(f"unknown node {chosen!r}{_suggest(chosen, sorted(nodes))}", PIPELINE_NODE, f"outputs.{kind}")
+                where = f"outputs.{kind}"
+                err(f"unknown node {short_repr(chosen)}{_suggest(chosen, sorted(nodes))}", PIPELINE_NODE, where)
             elif produces.get(chosen) != kind:
-                err(f"node {chosen!r} produces {produces.get(chosen)}, not {kind}", PIPELINE_NODE, f"outputs.{kind}")
+                where = f"outputs.{kind}"
+                err(f"node {short_repr(chosen)} produces {produces.get(chosen)}, not {kind}", PIPELINE_NODE, where)
             outputs[kind] = chosen
             continue
         candidates = [n for n in order if produces.get(n) == kind]
@@ -315,28 +421,39 @@ def check_pipeline(
 
 
 def _toposort(deps: dict[str, list[str]]) -> tuple[list[str], list[str]]:
-    """Kahn's order in declaration order; also one cycle (as a closed path) if there is one."""
-    order: list[str] = []
-    remaining = {n: set(d) for n, d in deps.items()}
-    while True:
-        ready = [n for n, d in remaining.items() if not d]
-        if not ready:
-            break
-        for n in ready:
-            order.append(n)
-            del remaining[n]
-        for d in remaining.values():
-            d.difference_update(ready)
+    """Kahn's order by rounds, each round in declaration order; also one cycle (as a closed path).
+
+    Linear in nodes and edges: a node's round is one more than its latest input's."""
+    rank = {n: i for i, n in enumerate(deps)}
+    users: dict[str, list[str]] = {n: [] for n in deps}
+    waiting = {n: len(set(d)) for n, d in deps.items()}
+    for n, d in deps.items():
+        for u in set(d):
+            users[u].append(n)
+    level = dict.fromkeys(deps, 0)
+    ready = [n for n, k in waiting.items() if k == 0]
+    done: list[str] = []
+    while ready:
+        n = ready.pop()
+        done.append(n)
+        for user in users[n]:
+            level[user] = max(level[user], level[n] + 1)
+            waiting[user] -= 1
+            if waiting[user] == 0:
+                ready.append(user)
+    order = sorted(done, key=lambda n: (level[n], rank[n]))
+    remaining = {n: deps[n] for n in deps if waiting[n] > 0}
     if not remaining:
         return order, []
     # walk back along unresolved inputs until a node repeats
-    start = next(iter(remaining))
-    path = [start]
+    path = [next(iter(remaining))]
+    seen = {path[0]: 0}
     while True:
-        nxt = sorted(remaining[path[-1]])[0]
-        if nxt in path:
-            cycle = [*path[path.index(nxt) :], nxt]
+        nxt = min(u for u in remaining[path[-1]] if u in remaining)
+        if nxt in seen:
+            cycle = [*path[seen[nxt] :], nxt]
             return order, cycle[::-1]
+        seen[nxt] = len(path)
         path.append(nxt)
 
 

@@ -148,7 +148,7 @@ class Pipeline:
                 outputs = _call_stage(stage, stage_frame, upstream, models)
                 if isinstance(stage, Selector):
                     _check_selector_output(node_name, outputs, self.spec.produces.get(node_name))
-            except Exception as err:  # fault isolation: record and go on
+            except (Exception, SystemExit) as err:  # fault isolation (a plugin's sys.exit too): record, go on
                 outputs = None
                 error = _format_error(err)
             seconds = time.perf_counter() - t0

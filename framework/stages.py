@@ -20,11 +20,12 @@ types (raising :class:`PluginError`): a plugin author writes only the method.
 from __future__ import annotations
 
 import functools
+import reprlib
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, get_args
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
 
 from posekit.errors import ConfigError, InputError, PluginError
 from posekit.types import Detection, Frame, Grasp, ObjectModel, PoseHypothesis
@@ -41,6 +42,7 @@ __all__ = [
     "Stage",
     "StageParams",
     "format_validation_error",
+    "short_repr",
 ]
 
 Models = Mapping[int, ObjectModel]
@@ -58,9 +60,46 @@ KNOWN_REQUIREMENTS: dict[str, str] = {
 
 
 class StageParams(BaseModel):
-    """Base of every method's ``Params``: unknown keys are errors, values are immutable."""
+    """Base of every method's ``Params``: unknown keys are errors, values are immutable, and a
+    boolean is never taken as a number (YAML ``n: true`` is not ``n: 1``)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_numbers(cls, value: Any, info: ValidationInfo) -> Any:
+        field = cls.model_fields.get(info.field_name or "")
+        if field is None or not _is_numeric_only(field.annotation):
+            return value
+        items = value if isinstance(value, (list, tuple)) else [value]
+        if any(isinstance(v, (bool, np.bool_)) for v in items):
+            raise ValueError(f"expected a number, got a boolean ({short_repr(value)})")
+        return value
+
+
+def _is_numeric_only(annotation: Any) -> bool:
+    """Whether a field's type names int or float (alone or in a list/tuple/union) and never bool."""
+    seen: set[Any] = set()
+    stack = [annotation]
+    while stack:
+        item = stack.pop()
+        if item is bool or item is Any:
+            return False
+        if isinstance(item, type):
+            seen.add(item)
+        stack.extend(a for a in get_args(item) if not isinstance(a, (int, float, str)))
+    return bool(seen & {int, float})
+
+
+def short_repr(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` cut to about ``limit`` characters, without building the whole repr of a huge value."""
+    text = _REPR.repr(value)
+    return text if len(text) <= limit else f"{text[: limit - 3]}..."
+
+
+_REPR = reprlib.Repr()
+_REPR.maxstring = _REPR.maxother = 80
+_REPR.maxlevel = 3
 
 
 class NoParams(StageParams):
@@ -75,7 +114,7 @@ def format_validation_error(err: ValidationError) -> list[tuple[str, str, bool]]
         unknown = item["type"] == "extra_forbidden"
         msg = "unknown parameter" if unknown else item["msg"]
         if "input" in item and not isinstance(item["input"], dict):
-            msg = f"{msg} (got {item['input']!r})"
+            msg = f"{msg} (got {short_repr(item['input'])})"
         out.append((loc, msg, unknown))
     return out
 

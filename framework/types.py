@@ -8,6 +8,7 @@ radians); poses are named ``dst_from_src`` and are 4×4 homogeneous matrices.
 from __future__ import annotations
 
 import copy
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -121,7 +122,8 @@ class CameraIntrinsics:
     def __post_init__(self) -> None:
         for name in ("fx", "fy", "cx", "cy"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float, np.integer, np.floating)) or not np.isfinite(value):
+            number = isinstance(value, (int, float, np.integer, np.floating)) and not _is_bool(value)
+            if not number or not np.isfinite(value):
                 raise InputError(f"intrinsics.{name}: expected a finite number, got {value!r}")
             _set(self, name, float(value))
         for name in ("fx", "fy"):
@@ -129,7 +131,7 @@ class CameraIntrinsics:
                 raise InputError(f"intrinsics.{name}: focal length must be > 0, got {getattr(self, name)}")
         for name in ("width", "height"):
             value = getattr(self, name)
-            if not isinstance(value, (int, np.integer)) or value <= 0:
+            if _is_bool(value) or not isinstance(value, (int, np.integer)) or value <= 0:
                 raise InputError(f"intrinsics.{name}: expected a positive integer, got {value!r}")
             _set(self, name, int(value))
         if self.distortion is not None:
@@ -225,11 +227,34 @@ class GroundTruthInstance:
                 raise InputError(f"gt.mask_visib: expected shape (H, W), got {_describe(mask)}")
             _set(self, "mask_visib", _readonly(mask.astype(bool)))
         if self.visib_fract is not None:
-            fract = float(self.visib_fract)
+            number = isinstance(self.visib_fract, (int, float, np.integer, np.floating))
+            fract = float(self.visib_fract) if number and not _is_bool(self.visib_fract) else float("nan")
             if not 0.0 <= fract <= 1.0:
                 raise InputError(f"gt.visib_fract: expected a fraction in [0, 1], got {self.visib_fract!r}")
             _set(self, "visib_fract", fract)
+        if _is_bool(self.obj_id) or not isinstance(self.obj_id, (int, np.integer)) or self.obj_id < 0:
+            raise InputError(f"gt.obj_id: expected a non-negative integer, got {self.obj_id!r}")
         _set(self, "obj_id", int(self.obj_id))
+
+
+def _is_bool(value: Any) -> bool:
+    return isinstance(value, (bool, np.bool_))
+
+
+def _checked_gt(gt: Any, size: tuple[int, int]) -> tuple[GroundTruthInstance, ...]:
+    """``gt`` as a tuple of GroundTruthInstance whose masks have the frame's (H, W)."""
+    if isinstance(gt, (str, bytes, Mapping)) or not isinstance(gt, Iterable):
+        raise InputError(f"frame.gt: expected a sequence of GroundTruthInstance, got {type(gt).__name__}")
+    out = tuple(gt)
+    for i, inst in enumerate(out):
+        if not isinstance(inst, GroundTruthInstance):
+            raise InputError(f"frame.gt[{i}]: expected GroundTruthInstance, got {type(inst).__name__} {inst!r:.60}")
+        if inst.mask_visib is not None and inst.mask_visib.shape != size:
+            raise InputError(
+                f"frame.gt[{i}].mask_visib: mask is {inst.mask_visib.shape[1]}×{inst.mask_visib.shape[0]} "
+                f"but the frame is {size[1]}×{size[0]}"
+            )
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -293,7 +318,7 @@ class Frame:
         if not isinstance(self.frame_id, FrameId):
             raise InputError(f"frame.frame_id: expected FrameId, got {self.frame_id!r}")
         if self.gt is not None:
-            _set(self, "gt", tuple(self.gt))
+            _set(self, "gt", _checked_gt(self.gt, size))
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -187,3 +187,58 @@ def crashing_registry():
 
     registry.add(Crash, name="refiners.crash")
     return registry
+
+
+def exiting_registry(exc: type[BaseException]):
+    from pydantic import Field
+
+    from posekit import Refiner, StageParams
+
+    registry = make_registry()
+
+    class Exiting(Refiner):
+        class Params(StageParams):
+            on: list[int] = Field(default_factory=list)
+
+        def refine(self, *, frame, hypotheses, models):
+            if frame.frame_id.im_id in self.params.on:
+                raise exc(3) if exc is SystemExit else exc()
+            return list(hypotheses)
+
+    registry.add(Exiting, name="refiners.exiting")
+    return registry
+
+
+EXITING = {
+    **BASE,
+    "nodes": {**BASE["nodes"], "refine": {"uses": "refiners.exiting", "inputs": ["init"], "params": {"on": [1]}}},
+}
+
+
+def test_plugin_system_exit_is_that_nodes_failure(frames) -> None:
+    pipe = load_pipeline(EXITING, registry=exiting_registry(SystemExit))
+    results = list(pipe.run(frames[:3], {}))
+    assert results[0].ok and results[2].ok
+    assert results[1].errors["refine"].startswith("SystemExit: 3")
+    assert results[1].errors["grasp"] == "skipped: upstream node 'refine' did not finish"
+
+
+def test_keyboard_interrupt_in_run_keeps_finished_frames(tmp_path, capsys) -> None:
+    import json
+
+    from toy import write_toy_dataset
+
+    from posekit.datasets.bop import read_results_csv
+    from posekit.harness.run import run_pipeline_on_dataset
+
+    dataset = write_toy_dataset(tmp_path / "toyset", n_frames=3)
+    config = {**EXITING, "nodes": {**EXITING["nodes"], "detect": {"uses": "detectors.ground_truth"}}}
+    pipe = load_pipeline(config, registry=exiting_registry(KeyboardInterrupt))
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        run_pipeline_on_dataset(pipe, dataset_root=dataset, out_dir=out, registry=pipe.registry)
+    records = [json.loads(line) for line in (out / "predictions.jsonl").read_text().splitlines()]
+    assert [r["im_id"] for r in records] == [0]
+    (csv,) = out.glob("*.csv")
+    assert [r["im_id"] for r in read_results_csv(csv)] == [0]
+    assert "interrupted: kept 1 of 3 frames" in capsys.readouterr().err

@@ -175,3 +175,47 @@ def test_without_gt_shares_the_validated_images_and_drops_only_the_gt() -> None:
     assert frame.has_valid_depth and blind.has_valid_depth
     assert not Frame(rgb=None, depth=np.zeros((48, 64), np.float32), intrinsics=INTR).has_valid_depth
     assert not Frame(rgb=np.zeros((48, 64, 3), np.uint8), depth=None, intrinsics=INTR).has_valid_depth
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "pattern"),
+    [
+        ({"fx": True}, r"intrinsics\.fx: expected a finite number, got True"),
+        ({"cy": np.bool_(False)}, r"intrinsics\.cy: expected a finite number"),
+        ({"width": True}, r"intrinsics\.width: expected a positive integer, got True"),
+    ],
+)
+def test_intrinsics_reject_booleans(kwargs, pattern) -> None:
+    values = {"fx": 500.0, "fy": 500.0, "cx": 31.5, "cy": 23.5, "width": 64, "height": 48, **kwargs}
+    with pytest.raises(InputError, match=pattern):
+        CameraIntrinsics(**values)
+
+
+@pytest.mark.parametrize(
+    ("gt", "pattern"),
+    [
+        ([1, 2], r"frame\.gt\[0\]: expected GroundTruthInstance, got int"),
+        ("abc", r"frame\.gt: expected a sequence of GroundTruthInstance, got str"),
+        ({"obj_id": 1}, r"frame\.gt: expected a sequence"),
+        (7, r"frame\.gt: expected a sequence"),
+    ],
+)
+def test_frame_rejects_malformed_gt(gt, pattern) -> None:
+    depth = np.full((48, 64), 0.5, dtype=np.float32)
+    with pytest.raises(InputError, match=pattern):
+        Frame(rgb=None, depth=depth, intrinsics=INTR, gt=gt)
+
+
+@pytest.mark.parametrize("obj_id", ["abc", True, -1, 1.5])
+def test_gt_instance_obj_id_is_an_input_error(obj_id) -> None:
+    with pytest.raises(InputError, match=r"gt\.obj_id: expected a non-negative integer"):
+        GroundTruthInstance(obj_id=obj_id, cam_from_obj=np.eye(4))
+
+
+def test_gt_mask_must_match_the_frame() -> None:
+    depth = np.full((48, 64), 0.5, dtype=np.float32)
+    gt = GroundTruthInstance(obj_id=1, cam_from_obj=np.eye(4), mask_visib=np.ones((5, 5), bool))
+    with pytest.raises(InputError, match=r"frame\.gt\[0\]\.mask_visib: mask is 5×5 but the frame is 64×48"):
+        Frame(rgb=None, depth=depth, intrinsics=INTR, gt=[gt])
+    good = GroundTruthInstance(obj_id=1, cam_from_obj=np.eye(4), mask_visib=np.ones((48, 64), bool))
+    assert Frame(rgb=None, depth=depth, intrinsics=INTR, gt=[good]).gt == (good,)

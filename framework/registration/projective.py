@@ -49,17 +49,18 @@ class ProjectiveIcpSettings(BaseModel):
     delta_theta_deg: float = Field(
         45.0, gt=0, le=180, description="correspondence normal-angle threshold δθ, degrees; paper 000 §IV-B: 45"
     )
-    n_model_points: int = Field(3000, ge=10, description="model surface samples at the finest level")
+    n_model_points: int = Field(3000, ge=10, le=1_000_000, description="model surface samples at the finest level")
     points_decimation: float = Field(
         4.0, ge=1.0, description="each coarser level uses 1/decimation of the samples of the next finer one"
     )
-    min_level_points: int = Field(200, ge=10, description="floor on the model samples per level")
+    min_level_points: int = Field(200, ge=10, le=1_000_000, description="floor on the model samples per level")
     convergence_threshold: float = Field(
         1e-4, gt=0, description="a hypothesis stops at a level when |ω| + |υ| of its step (rad + m) is below this"
     )
     stall_iterations: int = Field(
         0,
         ge=0,
+        le=10_000,
         description="a hypothesis also stops at a level after this many iterations without improving e; 0 = off",
     )
     stall_tolerance: float = Field(1e-3, ge=0, description="relative improvement of e that resets the stall count")

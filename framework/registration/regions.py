@@ -42,8 +42,8 @@ class RegionSettings(BaseModel):
     radius_margin_m: float = Field(
         0.02, ge=0, description="growth of the bounding sphere of the 'radius' region, metres"
     )
-    max_scene_points: int = Field(3000, ge=10, description="scene points kept (seeded random subset)")
-    n_model_points: int = Field(2000, ge=10, description="model surface samples")
+    max_scene_points: int = Field(3000, ge=10, le=1_000_000, description="scene points kept (seeded random subset)")
+    n_model_points: int = Field(2000, ge=10, le=1_000_000, description="model surface samples")
 
 
 def region_mask(

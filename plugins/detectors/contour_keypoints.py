@@ -306,8 +306,10 @@ class ContourKeypointDetector(Detector):
         min_height_m: float = Field(
             0.004, gt=0, description="least height of a part above the support, m: half the 8 mm plate (paper 002 § 6)"
         )
-        plane_sample_stride: int = Field(4, ge=1, description="pixel stride of the points used for the support RANSAC")
-        ransac_iterations: int = Field(200, ge=10, description="plane hypotheses scored per RANSAC")
+        plane_sample_stride: int = Field(
+            4, ge=1, le=64, description="pixel stride of the points used for the support RANSAC"
+        )
+        ransac_iterations: int = Field(200, ge=10, le=100_000, description="plane hypotheses scored per RANSAC")
         area_ratio: tuple[float, float] = Field(
             (0.5, 1.6), description="(min, max) face area in px over the model's projected face area (dropout, tilt)"
         )
@@ -323,7 +325,7 @@ class ContourKeypointDetector(Detector):
             description="largest mean distance of the fitted model outline to the contour, px (also the score scale)",
         )
         subpix_window_px: int = Field(
-            0, ge=0, description="cv2.cornerSubPix half window on the grey image, px (0: off)"
+            0, ge=0, le=64, description="cv2.cornerSubPix half window on the grey image, px (0: off)"
         )
         max_subpix_shift_px: float = Field(
             1.0, ge=0, description="corners moved farther than this by cornerSubPix are restored, px"

@@ -45,13 +45,13 @@ class DepthClusterDetector(Detector):
 
     class Params(StageParams):
         max_planes: int = Field(
-            10, ge=0, description="planes sought: floor, shelf boards and their fronts, back, sides, wall"
+            10, ge=0, le=100, description="planes sought: floor, shelf boards and their fronts, back, sides, wall"
         )
         plane_distance_m: float = Field(0.01, gt=0, description="RANSAC inlier distance, m")
         min_plane_fraction: float = Field(
             0.005, gt=0, le=1, description="smallest share of the sampled points a plane must hold (a shelf back: ~2 %)"
         )
-        ransac_iterations: int = Field(200, ge=10, description="triplet hypotheses scored per plane")
+        ransac_iterations: int = Field(200, ge=10, le=100_000, description="triplet hypotheses scored per plane")
         min_support_diameters: float = Field(
             1.5, ge=0, description="a plane is background when its support region spans ≥ this × the largest diameter"
         )
@@ -61,9 +61,11 @@ class DepthClusterDetector(Detector):
         max_coplanar_fraction: float = Field(
             0.8, ge=0, le=1, description="a cluster with more of its pixels on one support's plane is part of it"
         )
-        plane_sample_stride: int = Field(4, ge=1, description="pixel stride of the points used for RANSAC")
+        plane_sample_stride: int = Field(4, ge=1, le=64, description="pixel stride of the points used for RANSAC")
         depth_jump: float = Field(0.03, gt=0, description="neighbours farther apart than this × z are cut apart")
-        min_area_px: int = Field(150, ge=1, description="smallest cluster, px at 640×480 (scaled with the resolution)")
+        min_area_px: int = Field(
+            150, ge=1, le=10_000_000, description="smallest cluster, px at 640×480 (scaled with the resolution)"
+        )
         max_depth_m: float = Field(3.0, gt=0, description="depth beyond this is ignored, m")
         size_tolerance: float = Field(0.6, gt=0, description="largest size misfit accepted (sum of 2 relative errors)")
         same_size_margin: float = Field(0.05, ge=0, description="models within this misfit of the best tie on size")

@@ -88,15 +88,17 @@ class OnnxKeypointDetector(Detector):
         model_path: str | None = Field(
             None, description="the .onnx file (Ultralytics YOLOv8-pose export); required, none is shipped"
         )
-        input_size: int = Field(640, ge=32, description="letterbox size S (Ultralytics' default imgsz)")
+        input_size: int = Field(640, ge=32, le=4096, description="letterbox size S (Ultralytics' default imgsz)")
         conf_threshold: float = Field(0.25, ge=0, lt=1, description="class score threshold (Ultralytics' default)")
         iou_threshold: float = Field(0.7, gt=0, le=1, description="NMS IoU threshold (Ultralytics' default)")
-        max_detections: int = Field(300, ge=1, description="detections kept per image (Ultralytics' max_det)")
+        max_detections: int = Field(
+            300, ge=1, le=10_000, description="detections kept per image (Ultralytics' max_det)"
+        )
         class_to_obj_id: dict[int, int] | None = Field(
             None, description="class index → obj_id; None: obj_id = class index + 1"
         )
         num_classes: int | None = Field(
-            None, ge=1, description="nc; None: from the model's metadata, else len(class_to_obj_id), else 1"
+            None, ge=1, le=10_000, description="nc; None: from the model's metadata, else len(class_to_obj_id), else 1"
         )
         min_keypoint_visibility: float = Field(
             0.0, ge=0, le=1, description="keypoints less visible than this are NaN (0: keep all, as paper 002)"

@@ -46,6 +46,7 @@ __all__ = [
 
 
 _KERNEL3 = np.ones((3, 3), np.uint8)
+_MIN_WORK_PX = 4  # smallest side of the reduced working image
 
 
 def depth_to_u16_mm(depth_m: np.ndarray) -> np.ndarray:
@@ -380,7 +381,7 @@ class TemplateMatchDetector(Detector):
             1.3, ge=1, description="particles less elongated than this get a full-circle coarse sweep"
         )
         min_score: float = Field(0.5, ge=-1, le=1, description="lowest match score kept (NI's minimum score, §4.1.4)")
-        max_detections: int = Field(32, ge=1, description="at most this many particles are matched")
+        max_detections: int = Field(32, ge=1, le=10_000, description="at most this many particles are matched")
 
     requires = frozenset({"depth", "mesh"})
 
@@ -528,6 +529,11 @@ class TemplateMatchDetector(Detector):
             return []
         intr = frame.intrinsics
         f = p.work_downscale
+        if min(depth.shape) < _MIN_WORK_PX * f:  # the working image would have no room for a particle
+            raise InputError(
+                f"TemplateMatchDetector: frame {frame.frame_id}: depth: image is {depth.shape[1]}×{depth.shape[0]} px; "
+                f"needs at least {_MIN_WORK_PX * f} px a side (work_downscale {f})"
+            )
         small = np.ascontiguousarray(depth[f // 2 :: f, f // 2 :: f]) if f > 1 else depth
         d16 = depth_to_u16_mm(small)
         if p.depth_band_mm is not None:

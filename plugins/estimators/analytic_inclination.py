@@ -254,17 +254,21 @@ class AnalyticInclinationEstimator(Estimator):
         center_window_px: int = Field(
             2,
             ge=0,
+            le=256,
             description="half-size of the window whose median depth is the paper's p_z at the centre, px (§4.2)",
         )
         edge_margin_px: int = Field(
             3,
             ge=0,
+            le=256,
             description="erosion of the particle before the inclination fit, px: samples away from edges (§4.3)",
         )
-        sample_stride_px: int = Field(2, ge=1, description="take every n-th row and column of the particle")
-        min_samples: int = Field(30, ge=3, description="fewer samples than this: no inclination fit (flat assumed)")
+        sample_stride_px: int = Field(2, ge=1, le=256, description="take every n-th row and column of the particle")
+        min_samples: int = Field(
+            30, ge=3, le=1_000_000, description="fewer samples than this: no inclination fit (flat assumed)"
+        )
         fit_iterations: int = Field(
-            6, ge=1, description="most robust refits of the inclination lines (stop when stable)"
+            6, ge=1, le=1000, description="most robust refits of the inclination lines (stop when stable)"
         )
         k_sigma: float = Field(
             3.0, gt=0, description="samples beyond k·σ (MAD) from the plane are dropped (D435: σ ≈ 1.4 mm at 0.75 m)"
@@ -274,12 +278,12 @@ class AnalyticInclinationEstimator(Estimator):
             20.0, gt=0, description="length of the image step along r_z back-projected to find the X axis, px"
         )
         rim_px: int = Field(
-            1, ge=0, description="growth of the mask that gives the top-face pixels of the refinement, px"
+            1, ge=0, le=256, description="growth of the mask that gives the top-face pixels of the refinement, px"
         )
         refine_on_plane: bool = Field(
             True, description="refine centre and r_z by the top face's moments on the fitted plane (False: as in §4.1)"
         )
-        refine_stride_px: int = Field(1, ge=1, description="take every n-th row and column of the top face")
+        refine_stride_px: int = Field(1, ge=1, le=256, description="take every n-th row and column of the top face")
         max_yaw_refine_deg: float = Field(10.0, ge=0, description="largest yaw correction trusted, degrees")
         max_center_refine_m: float = Field(0.02, ge=0, description="largest centre correction trusted, m")
         min_elongation: float = Field(

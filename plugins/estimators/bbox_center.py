@@ -48,7 +48,7 @@ class BBoxCenterEstimator(Estimator):
 
     class Params(StageParams):
         window_px: int = Field(
-            3, ge=0, description="half-size of the window used when the centre pixel has no depth, px"
+            3, ge=0, le=256, description="half-size of the window used when the centre pixel has no depth, px"
         )
         up_axis: Literal["x", "y", "z"] = Field("z", description="the model axis that points up when standing")
         standing_ratio: float = Field(

@@ -172,7 +172,7 @@ class PnPEstimator(Estimator):
         reprojection_threshold_px: float = Field(
             8.0, gt=0, description="RANSAC inlier threshold, px (OpenCV's default; the paper gives none)"
         )
-        ransac_iterations: int = Field(100, ge=1, description="RANSAC iterations (OpenCV's default)")
+        ransac_iterations: int = Field(100, ge=1, le=100_000, description="RANSAC iterations (OpenCV's default)")
         ransac_confidence: float = Field(0.99, gt=0, lt=1, description="RANSAC confidence (OpenCV's default)")
         keypoint_names: tuple[str, ...] | None = Field(
             None, description="subset and order of the model's keypoint_names (None: all, as the paper's five)"

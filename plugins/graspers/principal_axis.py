@@ -61,7 +61,7 @@ class PrincipalAxisGrasper(Grasper):
     class Params(StageParams):
         max_width_m: float = Field(0.085, gt=0, description="the gripper's maximum opening, m")
         clearance_m: float = Field(0.01, ge=0, description="opening beyond the object's width, m")
-        n_directions: int = Field(72, ge=4, description="approach angles θ sampled in [0, 2π)")
+        n_directions: int = Field(72, ge=4, le=10_000, description="approach angles θ sampled in [0, 2π)")
         tilt_angles_deg: list[float] = Field(
             default_factory=lambda: [15.0, 30.0, 45.0],
             description="tilts of the ideal approach, degrees (paper 000 §III-C: pre-defined)",

@@ -40,7 +40,9 @@ class KissIcpParams(StageParams, RegionSettings):
         0.1, gt=0, description="map voxel size as a fraction of the model diameter (the capture range follows it)"
     )
     voxel_size_m: float | None = Field(None, gt=0, description="fixed voxel size in metres (overrides the fraction)")
-    max_points_per_voxel: int = Field(20, ge=1, description="VoxelHashMap max_points_per_voxel (kiss-icp default 20)")
+    max_points_per_voxel: int = Field(
+        20, ge=1, le=10_000, description="VoxelHashMap max_points_per_voxel (kiss-icp default 20)"
+    )
     source_voxel_factor: float = Field(
         0.5, gt=0, description="scene points are voxel-downsampled at this × the voxel size (kiss-icp: 0.5)"
     )
@@ -48,7 +50,9 @@ class KissIcpParams(StageParams, RegionSettings):
         3.0, gt=0, description="max correspondence distance = this × the voxel size (kiss-icp's 3σ threshold)"
     )
     kernel_factor: float = Field(1.0, gt=0, description="robust kernel scale = this × the voxel size (kiss-icp: σ/3)")
-    max_iterations: int = Field(500, ge=1, description="Registration max_num_iterations (kiss-icp default 500)")
+    max_iterations: int = Field(
+        500, ge=1, le=100_000, description="Registration max_num_iterations (kiss-icp default 500)"
+    )
     convergence_criterion: float = Field(1e-4, gt=0, description="Registration convergence_criterion (default 1e-4)")
 
 

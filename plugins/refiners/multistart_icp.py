@@ -46,10 +46,11 @@ class MultiStartParams(StageParams):
         "fibonacci",
         description="start orientations: Fibonacci lattice of eq. (4)–(5) or random; paper 000 §IV-B: fibonacci",
     )
-    n: int = Field(24, ge=1, description="number of directions N; paper 000 §IV-B: 24")
+    n: int = Field(24, ge=1, le=1000, description="number of directions N; paper 000 §IV-B: 24")
     roll_samples: int = Field(
         4,
         ge=1,
+        le=36,
         description="rolls about each direction for objects without a continuous symmetry axis (n × rolls starts)",
     )
     axis: Literal["x", "y", "z"] = Field(
@@ -58,14 +59,22 @@ class MultiStartParams(StageParams):
     delta_e: float = Field(
         1e-6, ge=0, description="the starts run when the single-start e of eq. (3) exceeds Δe; paper 000 §IV-B: 1e-6"
     )
-    keep: int = Field(4, ge=1, description="starts refined at the finest level (projective base)")
+    keep: int = Field(4, ge=1, le=1000, description="starts refined at the finest level (projective base)")
     keep_coarse: int = Field(
-        16, ge=1, description="starts kept after the coarsest level for the middle one (projective base, 3+ levels)"
+        16,
+        ge=1,
+        le=1000,
+        description="starts kept after the coarsest level for the middle one (projective base, 3+ levels)",
     )
     coarse_prune_after: int = Field(
-        5, ge=0, description="after this many coarsest-level iterations only coarse_prune_keep starts go on; 0 = off"
+        5,
+        ge=0,
+        le=1000,
+        description="after this many coarsest-level iterations only coarse_prune_keep starts go on; 0 = off",
     )
-    coarse_prune_keep: int = Field(32, ge=1, description="starts that finish the coarsest level (coarse_prune_after)")
+    coarse_prune_keep: int = Field(
+        32, ge=1, le=1000, description="starts that finish the coarsest level (coarse_prune_after)"
+    )
     min_inlier_fraction: float | None = Field(
         None,
         ge=0,

@@ -36,7 +36,9 @@ class Open3dIcpParams(StageParams, RegionSettings):
     """Parameters of the Open3D peer (Open3D's own defaults where it has them)."""
 
     max_correspondence_m: float = Field(0.03, gt=0, description="max_correspondence_distance, metres")
-    max_iterations: int = Field(30, ge=1, description="ICPConvergenceCriteria.max_iteration (Open3D default 30)")
+    max_iterations: int = Field(
+        30, ge=1, le=100_000, description="ICPConvergenceCriteria.max_iteration (Open3D default 30)"
+    )
     relative_fitness: float = Field(1e-6, gt=0, description="ICPConvergenceCriteria.relative_fitness (default 1e-6)")
     relative_rmse: float = Field(1e-6, gt=0, description="ICPConvergenceCriteria.relative_rmse (default 1e-6)")
     use_color: bool = Field(False, description="colored ICP when the frame has RGB and the model vertex colours")

@@ -36,7 +36,9 @@ __all__ = ["PointToPointICP", "PointToPointParams"]
 class PointToPointParams(StageParams, RegionSettings):
     """Besl–McKay ICP parameters."""
 
-    max_iterations: int = Field(50, ge=1, description="iteration cap (Besl–McKay stop on the MSE change: tolerance)")
+    max_iterations: int = Field(
+        50, ge=1, le=100_000, description="iteration cap (Besl–McKay stop on the MSE change: tolerance)"
+    )
     tolerance: float = Field(1e-10, gt=0, description="stop when the mean squared pair distance changes by less, m²")
     max_correspondence_m: float = Field(
         0.03, gt=0, description="pairs farther apart are dropped, metres (Besl–McKay use all pairs)"

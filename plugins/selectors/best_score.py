@@ -21,7 +21,7 @@ class BestScoreSelector(Selector):
     """
 
     class Params(StageParams):
-        top_k: int = Field(1, ge=1, description="items kept per obj_id")
+        top_k: int = Field(1, ge=1, le=10_000, description="items kept per obj_id")
 
     def select(self, *, frame: Frame, inputs: list[list[Any]], models: Models) -> list[Any]:
         items = [item for group in inputs for item in group]
