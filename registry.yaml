@@ -113,3 +113,10 @@ methods:
     paper: "002"
     requires: [mesh]
     summary: Suction or magnetic cup on the top face above the volume centroid, approaching along the face normal with a pre-grasp offset.
+
+  - name: detectors.yolo_onnx
+    stage: detector
+    entry: posekit.plugins.detectors.yolo_onnx:YoloOnnxDetector
+    paper: "000"
+    requires: [rgb]
+    summary: YOLOv8-layout ONNX detector (posekit train or an Ultralytics export) through onnxruntime - letterbox, decode, class-aware NMS, class map from model.json.

@@ -51,6 +51,7 @@ def train_cmd(
                           resume=resume, progress=err_console.is_terminal, command=command)  # fmt: skip
     last = result.history[-1] if result.history else {}
     if last.get("val_map50") is not None:
-        out_console.print(f"validation mAP@0.5 {last['val_map50']:.3f} after {len(result.history)} epochs")
+        out_console.print(f"validation mAP@0.5 {last['val_map50']:.3f} after {len(result.history)} epochs",
+                          highlight=False)  # fmt: skip
     for name in ("model.onnx", "model.json", "curve.png"):
         out_console.print(f"wrote {out / name}", highlight=False)

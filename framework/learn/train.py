@@ -1,0 +1,637 @@
+"""Training of the YOLO-style detector and keypoint model (torch, CPU), resumable and seeded.
+
+- **data**: epoch ``e`` trains on the samples ``e·n .. (e+1)·n − 1`` (n images per epoch, in a
+  seeded random order) of a sampler (:class:`posekit.learn.data.DetectionSampler`, or anything
+  whose ``.sample(index)`` gives an image, boxes, classes and keypoints), produced ahead of the
+  trainer by DataLoader worker processes; a sample is a function of (seed, index) alone;
+- **optimiser**: AdamW (no weight decay on norms and biases), linear warm-up then cosine decay,
+  stepped per batch; an exponential moving average (EMA) of the weights is what is validated and
+  exported;
+- **checkpoint** every epoch (``OUT/checkpoint.pt``: model, EMA, optimiser, scheduler, epoch,
+  history and the torch / numpy / python RNG states), written atomically; ``resume`` continues
+  from it and ends with the same weights as an uninterrupted run;
+- **validation** each epoch: mAP@0.5 (``posekit.metrics.detection``) on a :class:`ValSet`,
+  rendered full scenes of the scenario (:func:`posekit.learn.validate.scenario_valset`);
+- **outputs** (:func:`finish`): ``model.onnx``, ``model.json``, ``curve.png``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from posekit.errors import ConfigError
+from posekit.learn.loss import LossConfig, Targets, YoloLoss
+from posekit.learn.models import PRESETS, YoloNet, build_model, count_parameters
+from posekit.learn.runtime import letterbox
+from posekit.learn.validate import ValSet, evaluate, plot_curve, sampler_valset, scenario_valset
+from posekit.types import ObjectModel
+
+__all__ = [
+    "CHECKPOINT",
+    "ClassTable",
+    "ModelEMA",
+    "TrainConfig",
+    "TrainResult",
+    "Trainer",
+    "build_sampler",
+    "class_table",
+    "collate",
+    "prepare_sample",
+    "resolve_source",
+    "run_training",
+]
+
+CHECKPOINT = "checkpoint.pt"
+_KINDS = ("detector", "keypoints")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that determines a training run (recorded in model.json and checked on resume).
+
+    Attributes:
+        kind: "detector" or "keypoints"; size: a preset of :data:`~posekit.learn.models.PRESETS`.
+        epochs, images_per_epoch, batch: schedule (the last batch of an epoch may be smaller).
+        imgsz: square training input, px.
+        seed: seeds the weights, the data (sample index → image) and the loaders.
+        threads: torch intra-op threads (None: torch's default); workers: data processes (0: inline),
+            spawned: a script that trains with workers needs the ``if __name__ == "__main__":`` guard.
+        lr, weight_decay, warmup_steps, final_lr: AdamW and the schedule (final lr as a fraction).
+        ema_decay, ema_tau: EMA decay, ramped up as 1 − exp(−updates / tau).
+        loss: the loss gains and assigner settings.
+    """
+
+    kind: str = "detector"
+    size: str = "nano"
+    epochs: int = 20
+    images_per_epoch: int = 2000
+    batch: int = 16
+    imgsz: int = 416
+    seed: int = 0
+    threads: int | None = None
+    workers: int = 2
+    lr: float = 2e-3
+    weight_decay: float = 5e-4
+    warmup_steps: int = 100
+    final_lr: float = 0.05
+    ema_decay: float = 0.9999
+    ema_tau: float = 500.0
+    loss: LossConfig = field(default_factory=LossConfig)
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("kind", self.kind in _KINDS, f"one of {list(_KINDS)}"),
+            ("size", self.size in PRESETS, f"one of {list(PRESETS)}"),
+            ("epochs", self.epochs >= 1, "≥ 1"),
+            ("images_per_epoch", self.images_per_epoch >= 1, "≥ 1"),
+            ("batch", self.batch >= 1, "≥ 1"),
+            ("imgsz", self.imgsz >= 32 and self.imgsz % 32 == 0, "a multiple of 32, ≥ 32"),
+            ("workers", self.workers >= 0, "≥ 0"),
+            ("threads", self.threads is None or self.threads >= 1, "≥ 1"),
+        ]
+        for name, ok, want in checks:
+            if not ok:
+                raise ConfigError(f"expected {want}, got {getattr(self, name)!r}", field=name)
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return math.ceil(self.images_per_epoch / self.batch)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+# -- data ----------------------------------------------------------------------------------------
+
+
+def prepare_sample(sample: Any, imgsz: int, num_keypoints: int) -> tuple[np.ndarray, ...]:
+    """A sample letterboxed to ``imgsz`` (when it has another size), with its labels mapped alike.
+
+    Returns:
+        image (S, S, 3) uint8; boxes (M, 4) float32 xyxy px; classes (M,) int64; keypoints
+        (M, K, 3) float32 (K = ``num_keypoints``; zeros when the sample has none). Boxes under
+        1 px are dropped.
+    """
+    image = np.asarray(sample.image)
+    boxes = np.asarray(sample.boxes_xyxy, dtype=np.float32).reshape(-1, 4)
+    classes = np.asarray(sample.classes, dtype=np.int64).reshape(-1)
+    kp = getattr(sample, "keypoints", None)
+    kpts = np.zeros((len(boxes), num_keypoints, 3), np.float32)
+    if num_keypoints and kp is not None:
+        kpts = np.asarray(kp, dtype=np.float32).reshape(len(boxes), num_keypoints, 3).copy()
+    if image.shape[:2] != (imgsz, imgsz):
+        image, r, (left, top) = letterbox(image, imgsz)
+        off = np.array([left, top], np.float32)
+        boxes = (boxes.reshape(-1, 2, 2) * r + off).reshape(-1, 4)  # pixel edges
+        kpts[..., :2] = (kpts[..., :2] + 0.5) * r - 0.5 + off  # pixel centres
+    keep = ((boxes[:, 2] - boxes[:, 0]) >= 1) & ((boxes[:, 3] - boxes[:, 1]) >= 1)
+    return np.ascontiguousarray(image, dtype=np.uint8), boxes[keep], classes[keep], kpts[keep]
+
+
+class SampleDataset(Dataset):
+    """Sample ``index`` of a sampler, prepared for the network (this runs in the data workers)."""
+
+    def __init__(self, sampler: Any, imgsz: int, num_keypoints: int) -> None:
+        self.sampler, self.imgsz, self.nk = sampler, imgsz, num_keypoints
+
+    def __getitem__(self, index: int) -> tuple[np.ndarray, ...]:
+        return prepare_sample(self.sampler.sample(int(index)), self.imgsz, self.nk)
+
+
+class EpochBatches(torch.utils.data.Sampler):
+    """The index batches of the current epoch (set by the trainer before each): one persistent
+    DataLoader then serves every epoch, and its worker processes start once."""
+
+    def __init__(self, batch: int) -> None:
+        self.batch = batch
+        self.order = np.zeros(0, np.int64)
+
+    def __iter__(self) -> Any:
+        for i in range(0, len(self.order), self.batch):
+            yield self.order[i : i + self.batch].tolist()
+
+    def __len__(self) -> int:
+        return math.ceil(len(self.order) / self.batch)
+
+
+def collate(items: Sequence[tuple[np.ndarray, ...]]) -> tuple[torch.Tensor, Targets]:
+    """Stack a batch: images (B, 3, S, S) float32 in 0..1 and the labels padded to the batch's most boxes."""
+    images = torch.from_numpy(np.stack([it[0] for it in items])).permute(0, 3, 1, 2).float().div_(255.0)
+    b, m = len(items), max(len(it[1]) for it in items)
+    k = items[0][3].shape[1]
+    boxes, classes = torch.zeros(b, m, 4), torch.zeros(b, m, dtype=torch.long)
+    mask, kpts = torch.zeros(b, m, dtype=torch.bool), torch.zeros(b, m, k, 3)
+    for i, (_, bx, cl, kp) in enumerate(items):
+        n = len(bx)
+        boxes[i, :n], classes[i, :n], mask[i, :n] = torch.from_numpy(bx), torch.from_numpy(cl), True
+        kpts[i, :n] = torch.from_numpy(kp)
+    return images, Targets(boxes, classes, mask, kpts if k else None)
+
+
+def _worker_init(_: int) -> None:
+    """Data workers: one thread each (the trainer has the cores)."""
+    import cv2
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+
+
+# -- optimisation --------------------------------------------------------------------------------
+
+
+class ModelEMA:
+    """Exponential moving average of a model's weights (floating buffers averaged too, others copied)."""
+
+    def __init__(self, model: torch.nn.Module, decay: float, tau: float) -> None:
+        import copy
+
+        self.module = copy.deepcopy(model).eval()
+        for p in self.module.parameters():
+            p.requires_grad_(False)
+        self.decay, self.tau, self.updates = decay, tau, 0
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        self.updates += 1
+        d = self.decay * (1.0 - math.exp(-self.updates / self.tau))
+        src = model.state_dict()
+        for name, value in self.module.state_dict().items():
+            if value.dtype.is_floating_point:
+                value.mul_(d).add_(src[name].detach(), alpha=1.0 - d)
+            else:
+                value.copy_(src[name])
+
+
+def _param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict[str, Any]]:
+    """Conv weights decay; norm weights and all biases do not."""
+    decay: list[torch.nn.Parameter] = []
+    no_decay: list[torch.nn.Parameter] = []
+    for module in model.modules():
+        for name, p in module.named_parameters(recurse=False):
+            is_norm = isinstance(module, torch.nn.modules.batchnorm._BatchNorm)
+            (no_decay if name == "bias" or is_norm else decay).append(p)
+    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+
+
+def _lr_lambda(total: int, warmup: int, final: float) -> Callable[[int], float]:
+    """Linear warm-up from 10 % then cosine decay to ``final`` over ``total`` steps."""
+
+    def factor(step: int) -> float:
+        if step < warmup:
+            return 0.1 + 0.9 * step / max(1, warmup)
+        t = min(1.0, (step - warmup) / max(1, total - warmup))
+        return final + (1.0 - final) * 0.5 * (1.0 + math.cos(math.pi * t))
+
+    return factor
+
+
+@dataclass
+class TrainResult:
+    """What a run produced: the EMA model, the per-epoch history, the folder."""
+
+    model: YoloNet
+    history: list[dict[str, Any]]
+    out_dir: Path
+    resumed_from: int = 0
+
+
+class Trainer:
+    """Model, loss, optimiser, schedule and EMA of one run; :meth:`fit` trains, checkpointing every epoch.
+
+    Args:
+        config: the run's settings.
+        num_classes: nc; num_keypoints: K (keypoint models).
+        sampler: the training data (``.sample(index)``).
+        out_dir: where the checkpoint is written.
+        val: the validation set (None: no validation).
+        class_obj_ids: obj_id per class index (labels of the validation matches).
+    """
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        *,
+        num_classes: int,
+        num_keypoints: int,
+        sampler: Any,
+        out_dir: str | os.PathLike[str],
+        val: ValSet | None = None,
+        class_obj_ids: Sequence[int] | None = None,
+    ) -> None:
+        self.cfg = config
+        self.sampler, self.val = sampler, val
+        self.out_dir = Path(out_dir)
+        self.class_obj_ids = list(class_obj_ids or range(1, num_classes + 1))
+        self.nk = num_keypoints
+        if config.threads is not None:
+            torch.set_num_threads(config.threads)
+        torch.manual_seed(config.seed)
+        random.seed(config.seed)
+        self.np_rng = np.random.default_rng(config.seed)  # the sample order within each epoch
+        self.model = build_model(num_classes, config.size, num_keypoints, seed=config.seed)
+        self.model.reset_head_bias(config.imgsz)
+        self.loss = YoloLoss(self.model, config.loss)
+        self.opt = torch.optim.AdamW(_param_groups(self.model, config.weight_decay), lr=config.lr, betas=(0.937, 0.999))
+        total = config.epochs * config.steps_per_epoch
+        self.sched = torch.optim.lr_scheduler.LambdaLR(
+            self.opt, _lr_lambda(total, config.warmup_steps, config.final_lr)
+        )
+        self.ema = ModelEMA(self.model, config.ema_decay, config.ema_tau)
+        self.epoch = 0  # epochs completed
+        self.history: list[dict[str, Any]] = []
+        self._batches = EpochBatches(config.batch)
+        self._data: DataLoader | None = None
+
+    # -- checkpoint ------------------------------------------------------------------------------
+
+    def _fingerprint(self) -> dict[str, Any]:
+        c = self.cfg
+        return {"kind": c.kind, "size": c.size, "epochs": c.epochs, "images_per_epoch": c.images_per_epoch,
+                "batch": c.batch, "imgsz": c.imgsz, "seed": c.seed, "nc": self.model.nc, "nk": self.nk}  # fmt: skip
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "fingerprint": self._fingerprint(),
+            "config": self.cfg.to_dict(),
+            "epoch": self.epoch,
+            "model": self.model.state_dict(),
+            "ema": self.ema.module.state_dict(),
+            "ema_updates": self.ema.updates,
+            "optimizer": self.opt.state_dict(),
+            "scheduler": self.sched.state_dict(),
+            "history": self.history,
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "numpy": self.np_rng.bit_generator.state,
+                "python": random.getstate(),
+            },
+        }
+
+    def save(self) -> Path:
+        """Write the checkpoint atomically (a kill while writing leaves the previous one)."""
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        path = self.out_dir / CHECKPOINT
+        tmp = path.with_suffix(".tmp")
+        torch.save(self.state_dict(), tmp)
+        os.replace(tmp, path)
+        return path
+
+    def load(self, path: str | os.PathLike[str]) -> None:
+        """Restore a checkpoint of the same run; another run's raises ConfigError naming what differs."""
+        state = torch.load(path, map_location="cpu", weights_only=False)
+        theirs, ours = state.get("fingerprint", {}), self._fingerprint()
+        diff = [f"{k}: checkpoint {theirs.get(k)!r}, now {v!r}" for k, v in ours.items() if theirs.get(k) != v]
+        if diff:
+            raise ConfigError(f"{path}: the checkpoint is of another run ({'; '.join(diff)})", field="resume")
+        self.model.load_state_dict(state["model"])
+        self.ema.module.load_state_dict(state["ema"])
+        self.ema.updates = int(state["ema_updates"])
+        self.opt.load_state_dict(state["optimizer"])
+        self.sched.load_state_dict(state["scheduler"])
+        self.epoch, self.history = int(state["epoch"]), list(state["history"])
+        rng = state["rng"]
+        torch.set_rng_state(rng["torch"])
+        self.np_rng.bit_generator.state = rng["numpy"]
+        random.setstate(rng["python"])
+
+    # -- training --------------------------------------------------------------------------------
+
+    def _loader(self, epoch: int) -> DataLoader:
+        """The (persistent) loader, set to epoch ``epoch``'s samples in a seeded random order.
+
+        Workers are spawned, not forked: a fork after OpenMP, OpenCV or Open3D threads have run in
+        the trainer can deadlock the child.
+        """
+        c = self.cfg
+        self._batches.order = epoch * c.images_per_epoch + self.np_rng.permutation(c.images_per_epoch)
+        if self._data is None:
+            kwargs: dict[str, Any] = {}
+            if c.workers:
+                kwargs = {"num_workers": c.workers, "worker_init_fn": _worker_init, "prefetch_factor": 4,
+                          "persistent_workers": True, "multiprocessing_context": "spawn"}  # fmt: skip
+            self._data = DataLoader(
+                SampleDataset(self.sampler, c.imgsz, self.nk), batch_sampler=self._batches, collate_fn=collate,
+                generator=torch.Generator().manual_seed(c.seed), **kwargs,
+            )  # fmt: skip
+        return self._data
+
+    def close(self) -> None:
+        """Stop the data workers."""
+        self._data = None
+
+    def train_epoch(self, on_step: Callable[[int, dict[str, float]], None] | None = None) -> dict[str, Any]:
+        """One epoch (the next one); returns its mean loss parts and throughput."""
+        self.model.train()
+        sums: dict[str, float] = {}
+        n_steps, n_images, t0 = 0, 0, time.perf_counter()
+        for images, targets in self._loader(self.epoch):
+            total, parts = self.loss(self.model(images), targets)
+            self.opt.zero_grad(set_to_none=True)
+            total.backward()
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), 10.0)
+            self.opt.step()
+            self.sched.step()
+            self.ema.update(self.model)
+            parts["total"] = float(total.detach())
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + v
+            n_steps, n_images = n_steps + 1, n_images + len(images)
+            if on_step is not None:
+                on_step(n_steps, parts)
+        seconds = time.perf_counter() - t0
+        out: dict[str, Any] = {f"loss_{k}": v / max(1, n_steps) for k, v in sums.items()}
+        out.update(train_seconds=seconds, images_per_s=n_images / max(seconds, 1e-9), lr=self.sched.get_last_lr()[0])
+        return out
+
+    def fit(
+        self,
+        *,
+        resume: bool = False,
+        on_step: Callable[[int, dict[str, float]], None] | None = None,
+        on_epoch: Callable[[dict[str, Any]], None] | None = None,
+    ) -> TrainResult:
+        """Train the remaining epochs, validating and checkpointing after each."""
+        ckpt = self.out_dir / CHECKPOINT
+        if resume and ckpt.is_file():
+            self.load(ckpt)
+        elif ckpt.is_file():
+            raise ConfigError(
+                f"{ckpt}: the folder holds the checkpoint of an earlier run: pass --resume to continue it, "
+                "or choose another --out",
+                field="out",
+            )
+        resumed_from = self.epoch
+        try:
+            while self.epoch < self.cfg.epochs:
+                record = {"epoch": self.epoch + 1, **self.train_epoch(on_step)}
+                if self.val is not None:
+                    record.update(evaluate(self.ema.module, self.val, self.class_obj_ids, self.cfg.imgsz))
+                self.epoch += 1
+                self.history.append(record)
+                self.save()
+                if on_epoch is not None:
+                    on_epoch(record)
+        finally:
+            self.close()
+        return TrainResult(self.ema.module, self.history, self.out_dir, resumed_from)
+
+    def describe(self) -> dict[str, Any]:
+        return {"parameters": count_parameters(self.model), "steps_per_epoch": self.cfg.steps_per_epoch}
+
+
+# -- a whole run: data, validation, training, export ---------------------------------------------
+
+
+@dataclass(frozen=True)
+class ClassTable:
+    """The classes of a run: obj_id and name per class index, and the keypoints (keypoint models)."""
+
+    obj_ids: tuple[int, ...]
+    names: tuple[str, ...]
+    keypoint_names: tuple[str, ...] = ()
+
+    @property
+    def num_keypoints(self) -> int:
+        return len(self.keypoint_names)
+
+
+def class_table(models: Mapping[int, ObjectModel], kind: str) -> ClassTable:
+    """Every model is a class (sorted by obj_id); a keypoint run keeps the models with keypoints, which
+    must all have the same number of them.
+
+    Raises:
+        ConfigError: no models, or no (or inconsistent) keypoint annotations for a keypoint run.
+    """
+    chosen = sorted(models)
+    if kind == "keypoints":
+        chosen = [o for o in chosen if models[o].annotations.get("keypoints") is not None]
+    if not chosen:
+        what = "models with keypoint annotations (models_info posekit.keypoints)" if kind == "keypoints" else "models"
+        raise ConfigError(f"no {what} to train on", field="models")
+    names = tuple(models[o].name or f"obj_{o:06d}" for o in chosen)
+    if kind != "keypoints":
+        return ClassTable(tuple(chosen), names)
+    counts = {o: len(np.asarray(models[o].annotations["keypoints"]).reshape(-1, 3)) for o in chosen}
+    if len(set(counts.values())) != 1:
+        raise ConfigError(f"the models have different numbers of keypoints: {counts}", field="models")
+    k = next(iter(counts.values()))
+    kp_names = models[chosen[0]].annotations.get("keypoint_names") or [f"kp{i}" for i in range(k)]
+    return ClassTable(tuple(chosen), names, tuple(str(n) for n in kp_names))
+
+
+def resolve_source(models_dir: str | os.PathLike[str] | None, scenario: str | None) -> Any:
+    """The objects and target camera (:func:`posekit.learn.data.detection_source`): ``models_dir`` (a BOP
+    models folder or meshes), else the scenario's objects; the scenario's camera and shot settings."""
+    from posekit.learn.data import detection_source
+
+    if models_dir is None and scenario is None:
+        raise ConfigError("give --models (a models folder or meshes) or --scenario", field="models")
+    return detection_source(scenario=scenario, models=models_dir)
+
+
+def build_sampler(source: Any, table: ClassTable, *, seed: int, imgsz: int) -> Any:
+    """The cut-and-paste generator of paper 000 §III-A (:mod:`posekit.learn.data`) for a run.
+
+    Its images have the size of the target camera's frame letterboxed into ``imgsz`` (and
+    :func:`prepare_sample` pads them to the square), with the camera scaled alike: objects and
+    grey bands then look as they will at inference.
+    """
+    from posekit.datasets.synth import scaled_intrinsics
+    from posekit.learn.data import DetectionSampler
+
+    intr = source.intrinsics
+    r = min(imgsz / intr.width, imgsz / intr.height)
+    w, h = max(32, round(intr.width * r)), max(32, round(intr.height * r))
+    return DetectionSampler(source.models, source.config(), seed=seed, image_size=(w, h),
+                            class_ids=list(table.obj_ids), intrinsics=scaled_intrinsics(intr, w, h))  # fmt: skip
+
+
+def _same_objects(models: Mapping[int, ObjectModel], scenario: str, obj_ids: Sequence[int]) -> bool:
+    """Whether the classes are the scenario's own objects (same obj_id, same name): its scenes can validate them."""
+    from posekit.learn.data import detection_source
+
+    own = detection_source(scenario=scenario).models
+    return all(o in own and own[o].name == models[o].name for o in obj_ids)
+
+
+def _progress_bar(enabled: bool) -> Any:
+    """A rich progress bar on stderr (disabled: silent) with a free ``info`` field for the loss."""
+    from rich import progress as rp
+    from rich.console import Console
+
+    return rp.Progress(
+        rp.TextColumn("{task.description}"), rp.BarColumn(), rp.MofNCompleteColumn(),
+        rp.TextColumn("{task.fields[info]}"), rp.TimeElapsedColumn(), rp.TextColumn("ETA"), rp.TimeRemainingColumn(),
+        console=Console(stderr=True), disable=not enabled,
+    )  # fmt: skip
+
+
+def run_training(
+    config: TrainConfig,
+    *,
+    source: Any,
+    out_dir: str | os.PathLike[str],
+    scenario: str | None = None,
+    resume: bool = False,
+    progress: bool = False,
+    command: str | None = None,
+    sampler: Any = None,
+    val: ValSet | None = None,
+    val_frames: tuple[int, int] = (2, 4),
+    on_step: Callable[[int, dict[str, float]], None] | None = None,
+) -> TrainResult:
+    """A whole run: classes, data, validation set, training with a progress bar, then :func:`finish`.
+
+    Args:
+        source: the objects and camera (:func:`resolve_source`); each object is a class (keypoint
+            runs keep those with keypoints).
+        scenario: validate on rendered full scenes of it (``OUT/val``) when the classes are its
+            objects; else (and without it) on held-out generated images.
+        sampler: the training data (None: :func:`build_sampler`); val: a ready validation set.
+        val_frames: (scenes, frames per scene) rendered for validation.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table = class_table(source.models, config.kind)
+    steps = config.steps_per_epoch
+    with _progress_bar(progress) as bar:
+        if sampler is None:
+            shots = bar.add_task("rendering the object shots", total=None, info="")
+            sampler = build_sampler(source, table, seed=config.seed, imgsz=config.imgsz)
+            bar.remove_task(shots)
+        if val is None:
+            val = _validation_set(source.models, scenario, table, sampler, out, config.seed, val_frames, bar)
+        trainer = Trainer(config, num_classes=len(table.obj_ids), num_keypoints=table.num_keypoints, sampler=sampler,
+                          out_dir=out, val=val, class_obj_ids=table.obj_ids)  # fmt: skip
+        task = bar.add_task("epoch", total=config.epochs * steps, info="")
+
+        def step(i: int, parts: dict[str, float]) -> None:
+            bar.update(task, completed=trainer.epoch * steps + i, info=f"loss {parts['total']:.3f}",
+                       description=f"epoch {trainer.epoch + 1}/{config.epochs}")  # fmt: skip
+            if on_step is not None:
+                on_step(i, parts)
+
+        def epoch_done(record: dict[str, Any]) -> None:
+            m = record.get("val_map50")
+            if m is not None and progress:
+                bar.console.print(f"epoch {record['epoch']}: loss {record['loss_total']:.3f}, val mAP@0.5 {m:.3f}")
+
+        result = trainer.fit(resume=resume, on_step=step, on_epoch=epoch_done)
+    finish(trainer, result, table, val, scenario=scenario, command=command)
+    return result
+
+
+def _validation_set(
+    models: Mapping[int, ObjectModel],
+    scenario: str | None,
+    table: ClassTable,
+    sampler: Any,
+    out: Path,
+    seed: int,
+    val_frames: tuple[int, int],
+    bar: Any,
+) -> ValSet:
+    """Rendered scenes of the scenario when the classes are its objects, else held-out generated images."""
+    if scenario is None or not _same_objects(models, scenario, table.obj_ids):
+        return sampler_valset(sampler, range(_HELD_OUT, _HELD_OUT + 16), table.obj_ids)
+    scenes, frames = val_frames
+    task = bar.add_task("rendering the validation scenes", total=scenes * frames, info="")
+    val = scenario_valset(scenario, out / "val", class_obj_ids=table.obj_ids, models=models, scenes=scenes,
+                          frames=frames, seed=_VAL_SEED + seed,
+                          progress=lambda done, total: bar.update(task, completed=done, total=total))  # fmt: skip
+    bar.remove_task(task)
+    return val
+
+
+_VAL_SEED = 900_000  # validation scenes use seeds far from the usual test seeds (0, 1, ...)
+_HELD_OUT = 1 << 40  # sampler indices of the held-out validation samples (training never reaches them)
+
+
+def finish(
+    trainer: Trainer, result: TrainResult, table: ClassTable, val: ValSet, *, scenario: str | None, command: str | None
+) -> dict[str, Path]:
+    """Write ``model.onnx`` (the EMA weights), ``model.json`` and ``curve.png`` into the run's folder."""
+    from posekit.learn.export import export_onnx, onnx_parity, write_model_json
+    from posekit.learn.runtime import letterbox, to_blob
+
+    cfg, out = trainer.cfg, result.out_dir
+    size = (cfg.imgsz, cfg.imgsz)
+    onnx_path = export_onnx(result.model, out / "model.onnx", input_size=size, class_names=table.names)
+    probe = letterbox(val.images[0], cfg.imgsz)[0] if len(val) else np.full((*size, 3), 114, np.uint8)
+    parity = onnx_parity(result.model, onnx_path, to_blob(probe))
+    last = result.history[-1] if result.history else {}
+    names = dict(zip(table.obj_ids, table.names, strict=True))
+    metrics = {
+        "map50": last.get("val_map50"),
+        "ap50": {names[o]: ap for o, ap in (last.get("val_ap50") or {}).items()},
+        "val_set": val.source,
+        "epochs": len(result.history),
+        "onnx_parity_max_abs": parity,  # torch vs onnxruntime on a validation image
+    }
+    if table.num_keypoints:
+        metrics["kpt_median_px"] = last.get("val_kpt_median_px")
+    training = {
+        "command": command,
+        "config": cfg.to_dict(),
+        "seed": cfg.seed,
+        "scenario": scenario,
+        "train_seconds": sum(h.get("train_seconds", 0.0) for h in result.history),
+        "images_per_s": float(np.mean([h["images_per_s"] for h in result.history])) if result.history else None,
+        "history": result.history,
+    }
+    json_path = write_model_json(out, net=result.model, kind=cfg.kind, input_size=size,
+                                 classes=list(zip(table.names, table.obj_ids, strict=True)),
+                                 keypoint_names=table.keypoint_names, training=training, metrics=metrics)  # fmt: skip
+    curve = plot_curve(result.history, out / "curve.png", title=f"{cfg.kind} {cfg.size} {cfg.imgsz}px")
+    return {"onnx": onnx_path, "json": json_path, "curve": curve}
