@@ -20,29 +20,11 @@ import numpy as np
 from pydantic import Field
 
 from posekit.errors import ConfigError, InputError
+from posekit.learn.runtime import letterbox
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame
 
 __all__ = ["OnnxKeypointDetector", "decode_yolo_pose", "letterbox"]
-
-_PAD_VALUE = 114  # Ultralytics' letterbox grey
-
-
-def letterbox(rgb: np.ndarray, size: int) -> tuple[np.ndarray, float, tuple[int, int]]:
-    """Scale ``rgb: (H, W, 3)`` to fit ``size`` × ``size``, centred on grey 114.
-
-    Returns:
-        (letterboxed (size, size, 3) uint8, scale r, (left, top) padding in px); a pixel (u, v)
-        of the original lands at (u·r + left, v·r + top).
-    """
-    h, w = rgb.shape[:2]
-    r = min(size / h, size / w)
-    new_w, new_h = max(1, round(w * r)), max(1, round(h * r))
-    resized = cv2.resize(rgb, (new_w, new_h), interpolation=cv2.INTER_LINEAR) if (new_w, new_h) != (w, h) else rgb
-    left, top = (size - new_w) // 2, (size - new_h) // 2
-    out = np.full((size, size, 3), _PAD_VALUE, np.uint8)
-    out[top : top + new_h, left : left + new_w] = resized
-    return out, r, (left, top)
 
 
 def decode_yolo_pose(
