@@ -43,6 +43,8 @@ __all__ = [
     "letterbox",
     "load_yolo",
     "read_model_json",
+    "resolve_model_path",
+    "shipped_models_dir",
     "to_blob",
 ]
 
@@ -334,8 +336,33 @@ class _ClassMap:
     names: tuple[str, ...]
 
 
+def shipped_models_dir() -> Path:
+    """The folder of posekit's shipped models (``models/`` of the source tree, the ``posekit.models`` package)."""
+    import importlib.resources
+
+    return Path(str(importlib.resources.files("posekit.models")))
+
+
+def resolve_model_path(path: str | os.PathLike[str]) -> Path:
+    """A model path as given (absolute, or relative to the working directory) when it exists, else a
+    shipped model: ``models/<scenario>/<kind>`` (or ``<scenario>/<kind>``) under :func:`shipped_models_dir`.
+
+    Raises:
+        ConfigError: neither exists (the message names both places looked at).
+    """
+    given = Path(path).expanduser()
+    if given.exists() or given.is_absolute():
+        return given
+    parts = given.parts[1:] if given.parts[:1] == ("models",) else given.parts
+    shipped = shipped_models_dir().joinpath(*parts)
+    if shipped.exists():
+        return shipped
+    raise ConfigError(f"model not found: {given} (looked in {Path.cwd()} and in the shipped models, {shipped})")
+
+
 def _resolve(path: Path) -> tuple[Path, ModelInfo | None]:
     """(ONNX file, model.json or None): a model folder holds model.onnx [+ model.json]; a file's JSON is its sibling."""
+    path = resolve_model_path(path)
     onnx_path = path / MODEL_ONNX if path.is_dir() else path
     json_path = onnx_path.with_suffix(".json")
     if not onnx_path.is_file():
@@ -439,7 +466,8 @@ def load_yolo(
 
     Args:
         path: a model folder (``model.onnx`` + ``model.json``) or an ``.onnx`` file (its ``.json``
-            sibling is read when present).
+            sibling is read when present); a shipped model by ``models/<scenario>/<kind>``
+            (:func:`resolve_model_path`).
         class_obj_ids: obj_id per class index, needed without model.json (overrides it when given).
         input_size: the square input size S the caller expects (None: the model's own).
         threads: ONNX Runtime intra-op threads (None: its default).

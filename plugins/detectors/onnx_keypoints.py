@@ -1,11 +1,14 @@
 """Keypoint detector that runs a YOLOv8-pose model exported to ONNX, through onnxruntime on the CPU (paper 002, § 5.1).
 
-posekit ships no weights; any model in the Ultralytics YOLOv8-pose layout plugs in: input
+posekit's keypoint export (``posekit train keypoints``, a folder with ``model.onnx`` and
+``model.json``; shipped: ``models/brake-plates/keypoints``) and any model in the Ultralytics
+YOLOv8-pose layout plug in: input
 (1, 3, S, S) float32 RGB in 0..1, letterboxed on grey 114; output (1, 4 + nc + 3K, N), per anchor
 the box (cx, cy, w, h), nc class scores and (x, y, visibility) of K keypoints, in letterboxed px.
-Decoding: best class per anchor, score threshold, per-class NMS, then back to image px (keypoints
-below ``min_keypoint_visibility`` become NaN). A missing or malformed model, or an output of
-another layout, raises :class:`ConfigError` naming the path. Details: docs/methods/002.md,
+Decoding (:mod:`posekit.learn.runtime`): best class per anchor, score threshold, per-class NMS,
+then back to image px, keypoints as pixel centres (those below ``min_keypoint_visibility`` become
+NaN). A missing or malformed model, or an output of another layout, raises :class:`ConfigError`
+naming the path. Details: docs/methods/002.md,
 ``detectors.onnx_keypoints``.
 """
 
@@ -15,52 +18,26 @@ import ast
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 from pydantic import Field
 
 from posekit.errors import ConfigError, InputError
-from posekit.learn.runtime import letterbox
+from posekit.learn.runtime import (
+    MODEL_ONNX,
+    ModelInfo,
+    decode_output,
+    letterbox,
+    read_model_json,
+    resolve_model_path,
+    to_blob,
+    unletterbox,
+)
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame
 
-__all__ = ["OnnxKeypointDetector", "decode_yolo_pose", "letterbox"]
+__all__ = ["OnnxKeypointDetector", "letterbox"]
 
-
-def decode_yolo_pose(
-    output: np.ndarray,
-    *,
-    num_classes: int,
-    conf_threshold: float,
-    iou_threshold: float,
-    max_detections: int,
-) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
-    """Detections from one YOLOv8-pose output ``(4 + nc + 3K, N)``, in letterboxed pixels.
-
-    Returns:
-        [(class index, score, box xyxy (4,), keypoints (K, 3) x, y, visibility)] after the score
-        threshold and per-class NMS, best first.
-    """
-    pred = np.asarray(output, dtype=np.float32).T  # (N, C)
-    scores_all = pred[:, 4 : 4 + num_classes]
-    cls = np.argmax(scores_all, axis=1)
-    score = scores_all[np.arange(len(pred)), cls]
-    keep = np.flatnonzero(score > conf_threshold)
-    if len(keep) == 0:
-        return []
-    cx, cy, bw, bh = pred[keep, :4].T
-    xywh = np.stack([cx - bw / 2, cy - bh / 2, bw, bh], axis=1)
-    picked = cv2.dnn.NMSBoxesBatched(
-        xywh.tolist(), score[keep].tolist(), cls[keep].tolist(), conf_threshold, iou_threshold
-    )
-    picked = np.asarray(picked, dtype=int).ravel()
-    picked = picked[np.argsort(-score[keep][picked], kind="stable")][:max_detections]
-    kpts = pred[keep][:, 4 + num_classes :].reshape(len(keep), -1, 3)
-    out = []
-    for i in picked:
-        x0, y0, w, h = xywh[i]
-        out.append((int(cls[keep][i]), float(score[keep][i]), np.array([x0, y0, x0 + w, y0 + h]), kpts[i]))
-    return out
+_DEFAULT_SIZE = 640  # Ultralytics' default imgsz, for a model with a dynamic input and no model.json
 
 
 class OnnxKeypointDetector(Detector):
@@ -68,16 +45,21 @@ class OnnxKeypointDetector(Detector):
 
     class Params(StageParams):
         model_path: str | None = Field(
-            None, description="the .onnx file (Ultralytics YOLOv8-pose export); required, none is shipped"
+            None,
+            description="the .onnx file (Ultralytics YOLOv8-pose export) or a posekit model folder (model.onnx + "
+            "model.json); shipped: models/brake-plates/keypoints; required",
         )
-        input_size: int = Field(640, ge=32, le=4096, description="letterbox size S (Ultralytics' default imgsz)")
+        input_size: int | None = Field(
+            None, ge=32, le=4096,
+            description="letterbox size S; None: the model's own (model.json, a fixed input), else 640 (Ultralytics')",
+        )  # fmt: skip
         conf_threshold: float = Field(0.25, ge=0, lt=1, description="class score threshold (Ultralytics' default)")
         iou_threshold: float = Field(0.7, gt=0, le=1, description="NMS IoU threshold (Ultralytics' default)")
         max_detections: int = Field(
             300, ge=1, le=10_000, description="detections kept per image (Ultralytics' max_det)"
         )
         class_to_obj_id: dict[int, int] | None = Field(
-            None, description="class index → obj_id; None: obj_id = class index + 1"
+            None, description="class index → obj_id; None: model.json's class map, else obj_id = class index + 1"
         )
         num_classes: int | None = Field(
             None, ge=1, le=10_000, description="nc; None: from the model's metadata, else len(class_to_obj_id), else 1"
@@ -94,16 +76,34 @@ class OnnxKeypointDetector(Detector):
         self._check_model_path()  # fail when the pipeline is built (posekit validate), not at the first frame
 
     def _check_model_path(self) -> Path:
+        """The ONNX file (a folder's model.onnx; a shipped model by ``models/<scenario>/<kind>``)."""
         p = self.params
         node = type(self).__name__
         if p.model_path is None:
             raise ConfigError(
-                "a YOLOv8-pose .onnx model is required (none is shipped)", node=node, field="params.model_path"
+                "a YOLOv8-pose model is required (an .onnx file or a posekit model folder, e.g. "
+                "models/brake-plates/keypoints)",
+                node=node,
+                field="params.model_path",
             )
-        path = Path(p.model_path).expanduser()
+        try:
+            path = resolve_model_path(p.model_path)
+        except ConfigError as err:
+            raise ConfigError(err.message, node=node, field="params.model_path") from err
+        path = path / MODEL_ONNX if path.is_dir() else path
         if not path.is_file():
             raise ConfigError(f"model file not found: {path}", node=node, field="params.model_path")
         return path
+
+    def _model_json(self, path: Path) -> ModelInfo | None:
+        """posekit's model.json beside the ONNX file, when there is one."""
+        json_path = path.with_suffix(".json")
+        if not json_path.is_file():
+            return None
+        try:
+            return read_model_json(json_path)
+        except ConfigError as err:
+            raise ConfigError(err.message, node=type(self).__name__, field="params.model_path") from err
 
     def __getstate__(self) -> dict[str, Any]:
         """Picklable (for process executors): the onnxruntime session is re-created where it is used."""
@@ -111,16 +111,18 @@ class OnnxKeypointDetector(Detector):
 
     # -- model -------------------------------------------------------------------------------
 
-    def _load(self) -> tuple[Any, str, int, int | None]:
-        """(session, input name, nc, K or None), created on the first call and cached."""
+    def _load(self) -> tuple[Any, str, int, int | None, dict[int, int | None], int]:
+        """:meth:`_open`'s tuple, created on the first call and cached."""
         if self._session is None:
             self._session = self._open()
         return self._session
 
-    def _open(self) -> tuple[Any, str, int, int | None]:
+    def _open(self) -> tuple[Any, str, int, int | None, dict[int, int | None], int]:
+        """(session, input name, nc, K or None, class index → obj_id, input size S)."""
         p = self.params
         node = type(self).__name__
         path = self._check_model_path()
+        info = self._model_json(path)
         import onnxruntime as ort
 
         try:
@@ -133,20 +135,22 @@ class OnnxKeypointDetector(Detector):
             raise ConfigError(
                 f"{path}: expected an input (1, 3, S, S), got {shape}", node=node, field="params.model_path"
             )
-        if all(isinstance(s, int) for s in shape[2:]) and tuple(shape[2:]) != (p.input_size, p.input_size):
+        static = shape[2] if all(isinstance(s, int) for s in shape[2:]) else None
+        size = p.input_size or static or (info.input_width if info else None) or _DEFAULT_SIZE
+        if static is not None and tuple(shape[2:]) != (size, size):
             raise ConfigError(
-                f"{path}: the model takes {shape[2]}×{shape[3]} images but input_size is {p.input_size}",
+                f"{path}: the model takes {shape[2]}×{shape[3]} images but input_size is {size}",
                 node=node,
                 field="params.input_size",
             )
         meta = session.get_modelmeta().custom_metadata_map or {}
-        num_kpts = None
-        if "kpt_shape" in meta:
+        num_kpts = info.num_keypoints if info else None
+        if num_kpts is None and "kpt_shape" in meta:
             try:
                 num_kpts = int(ast.literal_eval(meta["kpt_shape"])[0])
             except (ValueError, SyntaxError, TypeError, IndexError):
                 num_kpts = None
-        nc = p.num_classes
+        nc = p.num_classes or (info.num_classes if info else None)
         if nc is None and "names" in meta:
             try:
                 nc = len(ast.literal_eval(meta["names"]))
@@ -154,18 +158,23 @@ class OnnxKeypointDetector(Detector):
                 nc = None
         if nc is None:
             nc = len(p.class_to_obj_id) if p.class_to_obj_id else 1
-        return session, inputs[0].name, nc, num_kpts
+        if p.class_to_obj_id is not None:
+            class_map: dict[int, int | None] = {c: p.class_to_obj_id.get(c) for c in range(nc)}
+        elif info is not None:
+            class_map = dict(enumerate(info.class_obj_ids))
+        else:
+            class_map = {c: c + 1 for c in range(nc)}
+        return session, inputs[0].name, nc, num_kpts, class_map, int(size)
 
     # -- detection ---------------------------------------------------------------------------
 
     def detect(self, *, frame: Frame, models: Models) -> list[Detection]:
         p = self.params
-        session, input_name, nc, num_kpts = self._load()
+        session, input_name, nc, num_kpts, class_map, size = self._load()
         assert frame.rgb is not None
-        image, r, (left, top) = letterbox(frame.rgb, p.input_size)
-        blob = np.ascontiguousarray(image.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0
+        image, r, offset = letterbox(frame.rgb, size)
         try:
-            (output, *_) = session.run(None, {input_name: blob})
+            (output, *_) = session.run(None, {input_name: to_blob(image)})
         except Exception as err:
             raise InputError(f"{type(self).__name__}: onnxruntime failed on frame {frame.frame_id}: {err}") from err
         output = np.asarray(output)
@@ -178,29 +187,30 @@ class OnnxKeypointDetector(Detector):
                 node=type(self).__name__,
                 field="params.model_path",
             )
-        found = decode_yolo_pose(
-            output[0],
+        found = decode_output(
+            output,
             num_classes=nc,
+            num_keypoints=int(k),
             conf_threshold=p.conf_threshold,
             iou_threshold=p.iou_threshold,
             max_detections=p.max_detections,
         )
         height, width = frame.shape
-        offset = np.array([left, top], dtype=np.float64)
+        found = unletterbox(found, r, offset, (width, height))  # keypoints are pixel centres: the exact inverse
+        assert found.keypoints is not None
         out = []
-        for cls, score, box_lb, kpts_lb in found:
-            obj_id = p.class_to_obj_id.get(cls) if p.class_to_obj_id is not None else cls + 1
-            box = (box_lb.reshape(2, 2) - offset) / r
-            box = np.clip(box, 0.0, [width, height]).ravel()
-            keypoints = (kpts_lb[:, :2].astype(np.float64) - offset) / r
-            visibility = kpts_lb[:, 2].astype(np.float64)
+        for i in range(len(found)):
+            cls = int(found.classes[i])
+            obj_id = class_map.get(cls)
+            keypoints = found.keypoints[i, :, :2].astype(np.float64)
+            visibility = found.keypoints[i, :, 2].astype(np.float64)
             keypoints[visibility < p.min_keypoint_visibility] = np.nan
             out.append(
                 Detection(
                     obj_id=obj_id,
                     label=None if obj_id is not None else f"class_{cls}",
-                    score=score,
-                    bbox_xyxy=box,
+                    score=float(found.scores[i]),
+                    bbox_xyxy=found.boxes_xyxy[i].astype(np.float64),
                     keypoints=keypoints,
                     extra={"class_index": cls, "keypoint_visibility": visibility.round(4).tolist()},
                 )

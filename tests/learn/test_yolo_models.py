@@ -144,8 +144,26 @@ def test_the_keypoint_export_runs_through_detectors_onnx_keypoints(tmp_path: Pat
     ours = load_yolo(path, class_obj_ids=[1]).predict(frame.rgb, conf_threshold=0.25, iou_threshold=0.7)
     assert len(found) == len(ours) > 0
     np.testing.assert_allclose([d.bbox_xyxy for d in found], ours.boxes_xyxy, atol=0.05)
-    # onnx_keypoints maps keypoints back as pixel edges, (k − offset) / r; posekit.learn.runtime as pixel
-    # centres, (k − offset + 0.5) / r − 0.5: the two differ by 0.5 (1 / r − 1) px
-    r = min(320 / frame.shape[0], 320 / frame.shape[1])
-    theirs_as_centres = np.array([d.keypoints for d in found]) + 0.5 / r - 0.5
-    np.testing.assert_allclose(theirs_as_centres, ours.keypoints[..., :2], atol=0.05)
+    # both map keypoints back as pixel centres, the exact inverse of the letterbox
+    np.testing.assert_allclose([d.keypoints for d in found], ours.keypoints[..., :2], atol=0.05)
+
+
+def test_model_paths_resolve_to_the_shipped_models_when_not_found_locally(tmp_path: Path, monkeypatch) -> None:
+    from posekit.learn import runtime
+    from posekit.learn.runtime import resolve_model_path, shipped_models_dir
+
+    assert (shipped_models_dir() / "__init__.py").is_file()  # the posekit.models package
+    shipped = tmp_path / "shipped"
+    (shipped / "scene-x" / "detector").mkdir(parents=True)
+    monkeypatch.setattr(runtime, "shipped_models_dir", lambda: shipped)
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    assert resolve_model_path("models/scene-x/detector") == shipped / "scene-x" / "detector"
+    assert resolve_model_path("scene-x/detector") == shipped / "scene-x" / "detector"
+    (work / "models" / "scene-x" / "detector").mkdir(parents=True)  # a local folder of that name wins
+    assert resolve_model_path("models/scene-x/detector") == Path("models/scene-x/detector")
+    with pytest.raises(ConfigError, match=r"model not found: models/nope/detector \(looked in .*work and in the"):
+        resolve_model_path("models/nope/detector")
+    absolute = tmp_path / "absent.onnx"
+    assert resolve_model_path(absolute) == absolute  # absolute paths are never redirected

@@ -170,7 +170,13 @@ K_PTS = 5
 
 
 def _lb(points: np.ndarray, r: float, offset: np.ndarray) -> np.ndarray:
+    """Pixel-edge coordinates (boxes) into the letterboxed image."""
     return points * r + offset
+
+
+def _lb_centres(points: np.ndarray, r: float, offset: np.ndarray) -> np.ndarray:
+    """Pixel-centre coordinates (keypoints; centres at integers) into the letterboxed image."""
+    return (points + 0.5) * r - 0.5 + offset
 
 
 @pytest.fixture()
@@ -189,7 +195,7 @@ def toy(tmp_path):
     classes = np.array([0, 1, 1, 0])
     lb_boxes = _lb(boxes_px.reshape(-1, 2, 2), r, offset).reshape(-1, 4)
     cxcywh = np.concatenate([(lb_boxes[:, :2] + lb_boxes[:, 2:]) / 2, lb_boxes[:, 2:] - lb_boxes[:, :2]], axis=1)
-    kps_lb = np.concatenate([_lb(kps_px, r, offset), vis[..., None]], axis=2)
+    kps_lb = np.concatenate([_lb_centres(kps_px, r, offset), vis[..., None]], axis=2)
     path = write_toy_pose_model(tmp_path / "toy.onnx", input_size=size, boxes_cxcywh=cxcywh, class_ids=classes,
                                 scores=scores, keypoints=kps_lb, num_classes=2)  # fmt: skip
     intr = CameraIntrinsics(fx=640.0, fy=640.0, cx=639.5, cy=359.5, width=width, height=height)
@@ -240,7 +246,7 @@ def test_onnx_output_depends_on_the_input_image(toy) -> None:
 
 def test_onnx_bad_model_files_raise_config_error_naming_the_path(tmp_path, toy) -> None:
     frame = toy["frame"]
-    with pytest.raises(ConfigError, match=r"params.model_path: a YOLOv8-pose .onnx model is required"):
+    with pytest.raises(ConfigError, match=r"params.model_path: a YOLOv8-pose model is required"):
         OnnxKeypointDetector().detect(frame=frame, models={})
     missing = tmp_path / "nope.onnx"
     with pytest.raises(ConfigError, match=rf"model file not found: {missing}"):
@@ -250,7 +256,8 @@ def test_onnx_bad_model_files_raise_config_error_naming_the_path(tmp_path, toy) 
     with pytest.raises(ConfigError, match=rf"cannot load ONNX model {junk}"):
         OnnxKeypointDetector({"model_path": str(junk)}).detect(frame=frame, models={})
     with pytest.raises(ConfigError, match=r"takes 320×320 images but input_size is 640"):
-        OnnxKeypointDetector({"model_path": str(toy["path"])}).detect(frame=frame, models={})
+        OnnxKeypointDetector({"model_path": str(toy["path"]), "input_size": 640}).detect(frame=frame, models={})
+    assert len(OnnxKeypointDetector({"model_path": str(toy["path"])}).detect(frame=frame, models={})) == 2
     odd = write_toy_pose_model(tmp_path / "odd.onnx", input_size=64, boxes_cxcywh=np.zeros((1, 4)),
                                class_ids=np.array([0]), scores=np.array([0.9]), keypoints=np.zeros((1, 2, 3)),
                                num_classes=1)  # fmt: skip
@@ -284,7 +291,7 @@ def test_a_missing_onnx_model_fails_at_validate_time(tmp_path, capsys) -> None:
     pipe.write_text("name: onnx_pnp\ndescription: x\n" + body % "")
     assert main(["validate", str(pipe)]) == 2
     assert (
-        "detect: OnnxKeypointDetector: params.model_path: a YOLOv8-pose .onnx model is required"
+        "detect: OnnxKeypointDetector: params.model_path: a YOLOv8-pose model is required"
         in capsys.readouterr().err
     )
     pipe.write_text("name: onnx_pnp\ndescription: x\n" + body % ", params: {model_path: /no/such.onnx}")
