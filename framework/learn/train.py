@@ -297,8 +297,12 @@ class Trainer:
 
     def _fingerprint(self) -> dict[str, Any]:
         c = self.cfg
-        return {"kind": c.kind, "size": c.size, "epochs": c.epochs, "images_per_epoch": c.images_per_epoch,
-                "batch": c.batch, "imgsz": c.imgsz, "seed": c.seed, "nc": self.model.nc, "nk": self.nk}  # fmt: skip
+        out = {"kind": c.kind, "size": c.size, "epochs": c.epochs, "images_per_epoch": c.images_per_epoch,
+               "batch": c.batch, "imgsz": c.imgsz, "seed": c.seed, "nc": self.model.nc, "nk": self.nk}  # fmt: skip
+        data = getattr(self.sampler, "config", None)  # the generator's settings: other data is another run
+        if hasattr(data, "model_dump"):
+            out["data"] = data.model_dump(mode="json")
+        return out
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -331,7 +335,7 @@ class Trainer:
         """Restore a checkpoint of the same run; another run's raises ConfigError naming what differs."""
         state = torch.load(path, map_location="cpu", weights_only=False)
         theirs, ours = state.get("fingerprint", {}), self._fingerprint()
-        diff = [f"{k}: checkpoint {theirs.get(k)!r}, now {v!r}" for k, v in ours.items() if theirs.get(k) != v]
+        diff = [_difference(k, theirs[k], v) for k, v in ours.items() if k in theirs and theirs[k] != v]
         if diff:
             raise ConfigError(f"{path}: the checkpoint is of another run ({'; '.join(diff)})", field="resume")
         self.model.load_state_dict(state["model"])
@@ -444,6 +448,16 @@ class ClassTable:
     @property
     def num_keypoints(self) -> int:
         return len(self.keypoint_names)
+
+
+def _difference(key: str, theirs: Any, ours: Any) -> str:
+    """``key: checkpoint X, now Y``, for nested settings only the fields that differ."""
+    if isinstance(theirs, dict) and isinstance(ours, dict):
+        keys = sorted(set(theirs) | set(ours))
+        return "; ".join(
+            _difference(f"{key}.{k}", theirs.get(k), ours.get(k)) for k in keys if theirs.get(k) != ours.get(k)
+        )
+    return f"{key}: checkpoint {theirs!r}, now {ours!r}"
 
 
 def class_table(models: Mapping[int, ObjectModel], kind: str) -> ClassTable:
@@ -563,9 +577,10 @@ def run_training(
                 on_step(i, parts)
 
         def epoch_done(record: dict[str, Any]) -> None:
-            m = record.get("val_map50")
-            if m is not None and progress:
-                bar.console.print(f"epoch {record['epoch']}: loss {record['loss_total']:.3f}, val mAP@0.5 {m:.3f}")
+            m = record.get("val_map50")  # a line per epoch, also when stderr is a log file (no live bar)
+            val = f", val mAP@0.5 {m:.3f}" if m is not None else ""
+            bar.console.print(f"epoch {record['epoch']}/{config.epochs}: loss {record['loss_total']:.3f}{val}, "
+                              f"{record['images_per_s']:.1f} img/s", highlight=False)  # fmt: skip
 
         result = trainer.fit(resume=resume, on_step=step, on_epoch=epoch_done)
     finish(trainer, result, table, val, scenario=scenario, command=command)

@@ -9,7 +9,9 @@ sampler (:func:`sampler_valset`) serves where no scenario is given. The AP is
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -71,7 +73,8 @@ def scenario_valset(
     seed: int = 0,
     progress: Callable[[int, int], None] | None = None,
 ) -> ValSet:
-    """Rendered frames of ``scenario`` (written to ``root`` once, then reused) with their GT boxes.
+    """Rendered frames of ``scenario`` (written to ``root`` once, then reused while its
+    ``synth_info.json`` records the same scenario, seed, scenes and frames) with their GT boxes.
 
     Only instances of the trained classes at least 10 % visible count; keypoints are the models'
     annotated keypoints projected with the GT pose (keypoint models).
@@ -81,7 +84,9 @@ def scenario_valset(
     from posekit.geometry.keypoints import project_model_keypoints
 
     root = Path(root)
-    if not (root / "synth_info.json").is_file():
+    if not _rendered_as(root, scenario=scenario, scenes=scenes, frames=frames, seed=seed):
+        if (root / "synth_info.json").is_file():
+            shutil.rmtree(root)  # a rendered set of other settings: render afresh rather than validate on it
         generate(scenario, root, scenes=scenes, frames=frames, seed=seed, progress=progress)
     data = BopDataset(root, "test")
     wanted = set(int(o) for o in class_obj_ids)
@@ -100,6 +105,15 @@ def scenario_valset(
         has_kps = bool(gts) and all(k is not None for k in kps)
         val.keypoints.append(np.stack(kps) if has_kps else None)  # type: ignore[arg-type]
     return val
+
+
+def _rendered_as(root: Path, **settings: Any) -> bool:
+    """Whether ``root`` holds a rendered set whose synth_info.json records these settings."""
+    try:
+        info = json.loads((root / "synth_info.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(info, dict) and all(info.get(k) == v for k, v in settings.items())
 
 
 @torch.no_grad()

@@ -70,6 +70,29 @@ def test_resume_after_an_interrupted_epoch_gives_the_same_weights(tmp_path: Path
         _trainer(tmp_path / "b", replace(config, imgsz=96)).fit(resume=True)
 
 
+def test_resume_refuses_a_checkpoint_of_other_training_data(tmp_path: Path) -> None:
+    from posekit.learn.data.config import CutPasteConfig
+
+    def trainer(config: CutPasteConfig) -> Trainer:
+        sampler = RectangleSampler(2, 64, seed=1)
+        sampler.config = config  # what a DetectionSampler carries: the generator's settings
+        return Trainer(replace(TINY, epochs=2), num_classes=2, num_keypoints=0, sampler=sampler, out_dir=tmp_path)
+
+    class KilledError(Exception):
+        pass
+
+    def kill_in_epoch_2(step: int, parts: dict[str, float]) -> None:
+        if first.epoch == 1:
+            raise KilledError
+
+    first = trainer(CutPasteConfig())
+    with pytest.raises(KilledError):
+        first.fit(on_step=kill_in_epoch_2)
+    with pytest.raises(ConfigError, match=r"another run \(data.backgrounds: checkpoint True, now False\)"):
+        trainer(CutPasteConfig(backgrounds=False)).fit(resume=True)
+    assert trainer(CutPasteConfig()).fit(resume=True).resumed_from == 1
+
+
 def test_worker_processes_give_the_same_batches(tmp_path: Path) -> None:
     config = replace(TINY, epochs=1)
     inline = _trainer(tmp_path / "a", config)
@@ -138,3 +161,20 @@ def test_cli_train_rejects_a_bad_kind_and_no_models(capsys, tmp_path: Path) -> N
     assert "kind: expected one of ['detector', 'keypoints']" in capsys.readouterr().err
     assert main(["train", "detector", "--out", str(tmp_path)]) == 2
     assert "give --models" in capsys.readouterr().err
+
+
+def test_scenario_valset_reuses_its_rendering_only_for_the_same_settings(tmp_path: Path) -> None:
+    from posekit.datasets.objects import get_object
+    from posekit.learn.validate import scenario_valset
+
+    models = {1: get_object("cup_noodle")}
+    root = tmp_path / "val"
+    kw = dict(class_obj_ids=[1], models=models, scenes=1, frames=1)
+    first = scenario_valset("retail-fallen", root, seed=1, **kw)
+    stamp = (root / "synth_info.json").stat().st_mtime_ns
+    again = scenario_valset("retail-fallen", root, seed=1, **kw)
+    assert (root / "synth_info.json").stat().st_mtime_ns == stamp  # reused, not rendered again
+    np.testing.assert_array_equal(again.images[0], first.images[0])
+    other = scenario_valset("retail-fallen", root, seed=2, **kw)  # another seed: rendered afresh
+    assert json.loads((root / "synth_info.json").read_text())["seed"] == 2
+    assert not np.array_equal(other.images[0], first.images[0])

@@ -162,9 +162,10 @@ class DetectionSampler:
         """One shot of each of ``distractor.shots`` random distractor models (seeded)."""
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(_SHOT_STREAM, 0)))
         d = self.config.distractor
+        lighting = self.config.domain_randomisation and self.config.domain.lighting  # as the targets' shots
         shots: list[Shot] = []
         for model in distractor_models(self.names, rng, library=d.library, n=d.shots):
-            shots += render_shots(model, 1, rng, self.config.shots, lighting=True, renderer=renderer)
+            shots += render_shots(model, 1, rng, self.config.shots, lighting=lighting, renderer=renderer)
         return shots
 
     def sample(self, index: int) -> DetectionSample:
