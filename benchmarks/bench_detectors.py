@@ -1,7 +1,8 @@
 """Per-frame time of the nano YOLO detector on 640×480 frames: ONNX Runtime against torch eager, same weights.
 
-Run ``.venv/bin/python benchmarks/bench_detectors.py`` (options: ``--imgsz``, ``--repeats``,
-``--threads``, ``--size``, ``--no-depth-clusters``). The network is a freshly initialised posekit
+Run ``.venv/bin/python benchmarks/bench_detectors.py`` (options: ``--imgsz``, 320 by default as the
+shipped ``models/retail-fallen/detector``, ``--repeats``, ``--threads``, ``--size``,
+``--no-depth-clusters``). The network is a freshly initialised posekit
 ``nano`` detector (3 classes; the weights do not change the speed), exported to ONNX; both paths
 run the same frame through the same letterbox, decoding and NMS
 (:mod:`posekit.learn.runtime`), so the ratio isolates the network's execution:
@@ -80,7 +81,8 @@ def _depth_clusters(repeats: int) -> tuple[float, float] | None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--imgsz", type=int, default=640, help="square network input (the frame is letterboxed)")
+    ap.add_argument("--imgsz", type=int, default=320,
+                    help="square network input (the frame is letterboxed); 320: the shipped detector's")  # fmt: skip
     ap.add_argument("--size", default="nano", help="size preset")
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--threads", type=int, default=2, help="threads of both runtimes")

@@ -1,4 +1,5 @@
-"""A plain wheel maps framework/ to posekit and plugins/ to posekit.plugins, with registry.yaml inside."""
+"""A plain wheel maps framework/ to posekit, plugins/ to posekit.plugins and models/ to posekit.models, with
+registry.yaml and the shipped models inside."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ import pytest
 from packaging_helpers import FIXTURES, install_fixture_packages, source_copy
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGE_SOURCES = ("pyproject.toml", "setup.py", "README.md", "registry.yaml", "framework", "plugins", "pipelines")
+PACKAGE_SOURCES = ("pyproject.toml", "setup.py", "README.md", "registry.yaml", "framework", "plugins", "pipelines",
+                   "models")  # fmt: skip
 
 
 def package_source_copy(dst: Path) -> Path:
@@ -59,6 +61,8 @@ def test_wheel_layout_and_import(tmp_path) -> None:
     assert "posekit/plugins/detectors/ground_truth.py" in names
     assert "posekit/cli/__init__.py" in names and "posekit/cli/__main__.py" in names
     assert "posekit/pipelines/paper000_fibonacci_icp.yaml" in names
+    shipped = sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "models").glob("*/*/model.*"))
+    assert shipped and all(f"posekit/{p}" in names for p in shipped)  # the shipped models travel in the wheel
     assert not any(n.startswith(("framework/", "plugins/")) for n in names)
     assert zipfile.ZipFile(wheel).read("posekit/registry.yaml") == (ROOT / "registry.yaml").read_bytes()
 

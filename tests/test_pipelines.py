@@ -27,8 +27,10 @@ def test_pipeline_validates_and_is_named_like_its_file(path: Path) -> None:
 
 @pytest.mark.parametrize("path", [p for p in PIPELINES if not p.stem.endswith("_gt")], ids=lambda p: p.stem)
 def test_gt_twin_differs_only_in_the_detector(path: Path) -> None:
-    twin = path.with_name(f"{path.stem}_gt.yaml")
-    assert twin.exists(), f"{twin.name} is missing"
+    """A learned-detector pipeline (``paperNNN_yolo_X``) shares its classical sibling's twin, ``paperNNN_X_gt``."""
+    own = path.with_name(f"{path.stem}_gt.yaml")
+    twin = own if own.exists() else path.with_name(f"{path.stem.replace('_yolo_', '_', 1)}_gt.yaml")
+    assert twin.exists(), f"{own.name} is missing"
     a, b = read_yaml(path), read_yaml(twin)
     assert b["nodes"]["detect"]["uses"] == "detectors.ground_truth"
     a_nodes = {k: v for k, v in a["nodes"].items() if k != "detect"}

@@ -111,7 +111,9 @@ def run_cmd(
 # demo
 # ---------------------------------------------------------------------------------------------
 
-DEMO_PIPELINES = ("paper000_fibonacci_icp", "paper000_single_icp", "baseline_open3d_icp")
+#: The paper's own system (the shipped YOLO detector), the same with the training-free detector,
+#: no multi-start (Table II's "Initial") and Open3D's ICP inside the same multi-start.
+DEMO_PIPELINES = ("paper000_yolo_fibonacci_icp", "paper000_fibonacci_icp", "paper000_single_icp", "baseline_open3d_icp")
 
 
 def pipeline_path(name: str) -> Path:
@@ -131,7 +133,7 @@ def demo_cmd(
     workers: Annotated[int, typer.Option(min=1, help="parallel workers")] = 2,
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
 ) -> None:
-    """The main job on an embedded default: synthesise fallen noodle cups, compare three pipelines."""
+    """The main job on an embedded default: synthesise fallen noodle cups, compare four pipelines."""
     from posekit.datasets.synth import generate
     from posekit.harness.bench import run_bench
 

@@ -13,6 +13,11 @@ from posekit.cli.app import EXIT_INPUT, app, err_console, out_console
 # train
 # ---------------------------------------------------------------------------------------------
 
+#: The shipped models' recipes (models/*/*/model.json), ≤ 30 min each on 2 CPU cores: detector
+#: 18 × 800 images at 320 px (boxes of cups in 640×480 frames); keypoints 12 × 800 at 480 px
+#: (sub-pixel corners in 1280×720 frames need the finer input).
+_RECIPES = {"detector": {"epochs": 18, "imgsz": 320}, "keypoints": {"epochs": 12, "imgsz": 480}}
+
 
 @app.command("train")
 def train_cmd(
@@ -20,15 +25,23 @@ def train_cmd(
     out: Annotated[Path, typer.Option(help="model folder: model.onnx, model.json, curve.png, checkpoint.pt")],
     models: Annotated[Path | None, typer.Option(help="BOP models folder or meshes (default: the scenario's)")] = None,
     scenario: Annotated[str | None, typer.Option(help="validate on rendered scenes of it, e.g. retail-fallen")] = None,
-    epochs: Annotated[int, typer.Option(min=1, help="epochs")] = 20,
+    epochs: Annotated[int | None, typer.Option(min=1, help="epochs (default: detector 18, keypoints 12)")] = None,
     size: Annotated[str, typer.Option(help="size preset: nano or small")] = "nano",
     seed: Annotated[int, typer.Option(min=0, help="seed of the weights, the data and the order")] = 0,
     resume: Annotated[bool, typer.Option(help="continue the run in OUT from its last checkpoint")] = False,
     threads: Annotated[int | None, typer.Option(min=1, help="torch threads (default: torch's choice)")] = None,
-    images_per_epoch: Annotated[int, typer.Option(min=1, help="generated training images per epoch")] = 2000,
-    imgsz: Annotated[int, typer.Option(min=32, help="square network input, px (a multiple of 32)")] = 416,
+    images_per_epoch: Annotated[int, typer.Option(min=1, help="generated training images per epoch")] = 800,
+    imgsz: Annotated[
+        int | None,
+        typer.Option(min=32, help="square network input, px, multiple of 32 (default: detector 320, keypoints 480)"),
+    ] = None,
     batch: Annotated[int, typer.Option(min=1, help="images per optimiser step")] = 16,
-    workers: Annotated[int, typer.Option(min=0, help="data-generating processes (0: in the trainer)")] = 2,
+    backgrounds: Annotated[
+        Path | None, typer.Option(help="a folder of background images (photos of your work cell), mixed with textures")
+    ] = None,
+    workers: Annotated[
+        int, typer.Option(min=0, help="data-generating processes (0: in the trainer); one outpaces training")
+    ] = 1,
 ) -> None:
     """Train a YOLO-style detector or keypoint model from meshes on the CPU; write model.onnx + model.json."""
     try:
@@ -40,15 +53,21 @@ def train_cmd(
         raise typer.Exit(EXIT_INPUT) from err
     from posekit.learn.train import TrainConfig, resolve_source, run_training
 
+    recipe = _RECIPES.get(kind, _RECIPES["detector"])  # an unknown kind fails in TrainConfig, naming it
+    epochs = epochs if epochs is not None else recipe["epochs"]
+    imgsz = imgsz if imgsz is not None else recipe["imgsz"]
+
     config = TrainConfig(kind=kind, size=size, epochs=epochs, images_per_epoch=images_per_epoch, batch=batch,
                          imgsz=imgsz, seed=seed, threads=threads, workers=workers)  # fmt: skip
     command = " ".join(
         ["posekit", "train", kind, "--out", str(out)] + (["--models", str(models)] if models else [])
-        + (["--scenario", scenario] if scenario else []) + [f"--epochs={epochs}", f"--size={size}", f"--seed={seed}",
+        + (["--scenario", scenario] if scenario else []) + (["--backgrounds", str(backgrounds)] if backgrounds else [])
+        + [f"--epochs={epochs}", f"--size={size}", f"--seed={seed}",
         f"--images-per-epoch={images_per_epoch}", f"--imgsz={imgsz}", f"--batch={batch}"]
     )  # fmt: skip
     result = run_training(config, source=resolve_source(models, scenario), out_dir=out, scenario=scenario,
-                          resume=resume, progress=err_console.is_terminal, command=command)  # fmt: skip
+                          resume=resume, progress=err_console.is_terminal, command=command,
+                          background_dir=backgrounds)  # fmt: skip
     last = result.history[-1] if result.history else {}
     if last.get("val_map50") is not None:
         out_console.print(f"validation mAP@0.5 {last['val_map50']:.3f} after {len(result.history)} epochs",

@@ -494,8 +494,11 @@ def resolve_source(models_dir: str | os.PathLike[str] | None, scenario: str | No
     return detection_source(scenario=scenario, models=models_dir)
 
 
-def build_sampler(source: Any, table: ClassTable, *, seed: int, imgsz: int) -> Any:
-    """The cut-and-paste generator of paper 000 §III-A (:mod:`posekit.learn.data`) for a run.
+def build_sampler(
+    source: Any, table: ClassTable, *, seed: int, imgsz: int, background_dir: str | os.PathLike[str] | None = None
+) -> Any:
+    """The cut-and-paste generator of paper 000 §III-A (:mod:`posekit.learn.data`) for a run;
+    ``background_dir``: a folder of background images (photos of the work cell), mixed with textures.
 
     Its images have the size of the target camera's frame letterboxed into ``imgsz`` (and
     :func:`prepare_sample` pads them to the square), with the camera scaled alike: objects and
@@ -507,7 +510,10 @@ def build_sampler(source: Any, table: ClassTable, *, seed: int, imgsz: int) -> A
     intr = source.intrinsics
     r = min(imgsz / intr.width, imgsz / intr.height)
     w, h = max(32, round(intr.width * r)), max(32, round(intr.height * r))
-    return DetectionSampler(source.models, source.config(), seed=seed, image_size=(w, h),
+    from posekit.learn.data.config import CutPasteConfig
+
+    base = CutPasteConfig(background_dir=Path(background_dir)) if background_dir is not None else None
+    return DetectionSampler(source.models, source.config(base), seed=seed, image_size=(w, h),
                             class_ids=list(table.obj_ids), intrinsics=scaled_intrinsics(intr, w, h))  # fmt: skip
 
 
@@ -544,6 +550,7 @@ def run_training(
     val: ValSet | None = None,
     val_frames: tuple[int, int] = (2, 4),
     on_step: Callable[[int, dict[str, float]], None] | None = None,
+    background_dir: str | os.PathLike[str] | None = None,
 ) -> TrainResult:
     """A whole run: classes, data, validation set, training with a progress bar, then :func:`finish`.
 
@@ -554,6 +561,7 @@ def run_training(
             objects; else (and without it) on held-out generated images.
         sampler: the training data (None: :func:`build_sampler`); val: a ready validation set.
         val_frames: (scenes, frames per scene) rendered for validation.
+        background_dir: background images for :func:`build_sampler` (with ``sampler=None``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -562,7 +570,7 @@ def run_training(
     with _progress_bar(progress) as bar:
         if sampler is None:
             shots = bar.add_task("rendering the object shots", total=None, info="")
-            sampler = build_sampler(source, table, seed=config.seed, imgsz=config.imgsz)
+            sampler = build_sampler(source, table, seed=config.seed, imgsz=config.imgsz, background_dir=background_dir)
             bar.remove_task(shots)
         if val is None:
             val = _validation_set(source.models, scenario, table, sampler, out, config.seed, val_frames, bar)
@@ -579,6 +587,8 @@ def run_training(
         def epoch_done(record: dict[str, Any]) -> None:
             m = record.get("val_map50")  # a line per epoch, also when stderr is a log file (no live bar)
             val = f", val mAP@0.5 {m:.3f}" if m is not None else ""
+            if record.get("val_kpt_median_px") is not None:
+                val += f", keypoints {record['val_kpt_median_px']:.2f} px (median)"
             bar.console.print(f"epoch {record['epoch']}/{config.epochs}: loss {record['loss_total']:.3f}{val}, "
                               f"{record['images_per_s']:.1f} img/s", highlight=False)  # fmt: skip
 

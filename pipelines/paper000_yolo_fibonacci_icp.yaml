@@ -1,0 +1,12 @@
+name: paper000_yolo_fibonacci_icp
+paper: "000"
+description: >
+  Paper 000 (Foussereau et al.), the paper's own system end to end: the YOLO detector trained on
+  cut-and-paste data (§ III-A; posekit's nano model, models/retail-fallen/detector), box-centre
+  initialisation (eq. 2), Fibonacci multi-start (eq. 4-5, N = 24, run when e > 1e-6) around the
+  multi-scale projective point-to-plane ICP, principal-axis grasp.
+nodes:
+  detect: {uses: detectors.yolo_onnx, params: {model_path: models/retail-fallen/detector}}
+  init:   {uses: estimators.bbox_center, inputs: [detect]}
+  refine: {uses: refiners.multistart_icp, inputs: [init], params: {base: refiners.projective_icp, starts: fibonacci, n: 24}}
+  grasp:  {uses: graspers.principal_axis, inputs: [refine], params: {max_width_m: 0.12}}
