@@ -19,7 +19,9 @@ slope, positive slope, flat, yawed), runs each pipeline on every frame, and writ
 The pipelines are ``pipelines/paper002_*.yaml``: the analytic one with the template matcher, the
 nine PnP ones with the training-free contour keypoints (the paper uses a YOLOv8-pose model; none
 can be downloaded here), and, with ``--gt``, the ``_gt`` twins (the oracle detector: GT boxes,
-r_z and GT keypoints with 0.5 px noise), which isolate the estimators.
+r_z and GT keypoints with 0.5 px noise), which isolate the estimators; with ``--yolo``, the
+``paper002_yolo_pnp_*`` pipelines: the paper's hybrid system with the shipped keypoint model
+(``models/brake-plates/keypoints``).
 """
 
 from __future__ import annotations
@@ -52,15 +54,16 @@ PAPER = {
 }
 
 
-def pipeline_names(with_gt: bool) -> list[str]:
+def pipeline_names(with_gt: bool, with_yolo: bool = False) -> list[str]:
     names = ["paper002_analytic"]
     names += [f"paper002_pnp_{s}{r}" for s in SOLVERS for r in ("", "_ransac")] + ["paper002_pnp_sqpnp"]
+    learned = [n.replace("_pnp_", "_yolo_pnp_") for n in names if "_pnp_" in n] if with_yolo else []
     if with_gt:
         names += [f"{n}_gt" for n in names]
-    return names
+    return names + learned
 
 
-def run(repeats: int, seed: int, with_gt: bool, out_dir: Path) -> dict:
+def run(repeats: int, seed: int, with_gt: bool, out_dir: Path, with_yolo: bool = False) -> dict:
     dataset_dir = out_dir / "brake-plates"
     t0 = time.perf_counter()
     generate("brake-plates", dataset_dir, scenes=1, frames=4 * repeats, seed=seed, objects=1)
@@ -68,7 +71,7 @@ def run(repeats: int, seed: int, with_gt: bool, out_dir: Path) -> dict:
     dataset = BopDataset(dataset_dir)
     models = dataset.models()
     frames = list(dataset)
-    names = pipeline_names(with_gt)
+    names = pipeline_names(with_gt, with_yolo)
     pipes = {n: load_pipeline(ROOT / "pipelines" / f"{n}.yaml") for n in names}
     rows: dict[str, list[dict]] = {n: [] for n in names}
     for k, frame in enumerate(frames):
@@ -147,11 +150,12 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="3 repeats")
     parser.add_argument("--gt", action="store_true", help="also run the _gt twins (oracle keypoints and r_z)")
+    parser.add_argument("--yolo", action="store_true", help="also run paper002_yolo_pnp_* (the shipped model)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     repeats = 3 if args.quick else args.repeats
     with tempfile.TemporaryDirectory() as tmp:
-        raw = run(repeats, args.seed, args.gt, Path(tmp))
+        raw = run(repeats, args.seed, args.gt, Path(tmp), args.yolo)
     summary = summarise(raw)
     args.out.mkdir(parents=True, exist_ok=True)
     text = markdown(raw, summary)

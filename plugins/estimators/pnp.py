@@ -27,6 +27,7 @@ __all__ = [
     "SOLVER_FLAGS",
     "PnPEstimator",
     "check_pnp_inputs",
+    "plausible_pose",
     "reprojection_errors_px",
     "solve_pnp",
 ]
@@ -180,6 +181,11 @@ class PnPEstimator(Estimator):
         planarity_tolerance_m: float = Field(
             5e-4, ge=0, description="IPPE refuses model keypoints farther (RMS) than this from a plane, m"
         )
+        max_distance_m: float = Field(
+            20.0, gt=0, le=1e4,
+            description="a pose farther than this, behind the camera or not finite is no pose, m (depth "
+            "cameras reach ~10 m; degenerate RANSAC samples otherwise give poses kilometres away)",
+        )  # fmt: skip
 
     requires = frozenset({"keypoints"})
 
@@ -260,7 +266,7 @@ class PnPEstimator(Estimator):
             cam_from_obj[:3, :3] = cv2.Rodrigues(rvec)[0]
             cam_from_obj[:3, 3] = np.asarray(tvec, dtype=np.float64).ravel()
             result = (cam_from_obj, _rmse(cam_from_obj, object_points[inliers], image_points[inliers], K), 1)
-        if result is None:
+        if result is None or not plausible_pose(result[0], p.max_distance_m):
             return None
         cam_from_obj, rmse, n_solutions = result
         extra: dict[str, Any] = {
@@ -293,6 +299,12 @@ class PnPEstimator(Estimator):
         from posekit.testing.scenes import default_plate_scene
 
         return default_plate_scene()
+
+
+def plausible_pose(cam_from_obj: np.ndarray, max_distance_m: float) -> bool:
+    """Whether ``cam_from_obj: (4, 4)`` is finite, in front of the camera (t_z > 0) and within ``max_distance_m``."""
+    t = cam_from_obj[:3, 3]
+    return bool(np.isfinite(cam_from_obj).all() and t[2] > 0 and np.linalg.norm(t) <= max_distance_m)
 
 
 def _rmse(cam_from_obj: np.ndarray, object_points: np.ndarray, image_points: np.ndarray, K: np.ndarray) -> float:

@@ -248,3 +248,17 @@ def test_solve_pnp_and_planarity_helpers() -> None:
 def test_contract_for_every_variant(solver: str, ransac: bool) -> None:
     report = check_contract(PnPEstimator, params={"solver": solver, "ransac": ransac})
     assert report.outputs == 1
+
+
+def test_implausible_poses_are_no_poses() -> None:
+    from posekit.plugins.estimators.pnp import plausible_pose
+
+    pose = np.eye(4)
+    pose[:3, 3] = [0.1, -0.05, 0.75]
+    assert plausible_pose(pose, 20.0)
+    behind, far, broken = pose.copy(), pose.copy(), pose.copy()
+    behind[2, 3] = -0.75
+    far[:3, 3] = [1e70, 3e69, 7e70]  # what a degenerate RANSAC sample gave on scrambled keypoints
+    broken[0, 0] = np.nan
+    assert not any(plausible_pose(p, 20.0) for p in (behind, far, broken))
+    assert not plausible_pose(pose, 0.5)  # beyond the working range
