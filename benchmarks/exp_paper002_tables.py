@@ -93,7 +93,8 @@ def run(repeats: int, seed: int, with_gt: bool, out_dir: Path, with_yolo: bool =
                 row["placed"] = False
             rows[name].append(row)
         print(f"frame {k + 1}/{len(frames)} ({pose_name}) done", flush=True)
-    return {"repeats": repeats, "seed": seed, "frames": len(frames), "rows": rows}
+    flags = (" --gt" if with_gt else "") + (" --yolo" if with_yolo else "")
+    return {"repeats": repeats, "seed": seed, "flags": flags, "frames": len(frames), "rows": rows}
 
 
 def summarise(raw: dict) -> dict:
@@ -121,7 +122,7 @@ def markdown(raw: dict, summary: dict) -> str:
     lines = [
         "# Paper 002, Tables 3–7 on synthetic brake-plate frames",
         "",
-        f"`benchmarks/exp_paper002_tables.py --repeats {raw['repeats']} --seed {raw['seed']}`: "
+        f"`benchmarks/exp_paper002_tables.py --repeats {raw['repeats']} --seed {raw['seed']}{raw.get('flags', '')}`: "
         f"{raw['frames']} frames (D435 1280×720, camera 750 mm above the line), errors in the scene's base "
         "frame, median / max over the repeats of each pose.",
         "",

@@ -46,8 +46,7 @@ class OnnxKeypointDetector(Detector):
     class Params(StageParams):
         model_path: str | None = Field(
             None,
-            description="the .onnx file (Ultralytics YOLOv8-pose export) or a posekit model folder (model.onnx + "
-            "model.json); shipped: models/brake-plates/keypoints; required",
+            description="a YOLOv8-pose .onnx file or a posekit model folder (shipped: models/brake-plates/keypoints)",
         )
         input_size: int | None = Field(
             None, ge=32, le=4096,

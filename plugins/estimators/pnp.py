@@ -183,8 +183,7 @@ class PnPEstimator(Estimator):
         )
         max_distance_m: float = Field(
             20.0, gt=0, le=1e4,
-            description="a pose farther than this, behind the camera or not finite is no pose, m (depth "
-            "cameras reach ~10 m; degenerate RANSAC samples otherwise give poses kilometres away)",
+            description="a pose farther than this (m), behind the camera or not finite is no pose (bad RANSAC samples)",
         )  # fmt: skip
 
     requires = frozenset({"keypoints"})

@@ -290,10 +290,7 @@ def test_a_missing_onnx_model_fails_at_validate_time(tmp_path, capsys) -> None:
     body = "nodes:\n  detect: {uses: detectors.onnx_keypoints%s}\n  pose: {uses: estimators.pnp, inputs: [detect]}\n"
     pipe.write_text("name: onnx_pnp\ndescription: x\n" + body % "")
     assert main(["validate", str(pipe)]) == 2
-    assert (
-        "detect: OnnxKeypointDetector: params.model_path: a YOLOv8-pose model is required"
-        in capsys.readouterr().err
-    )
+    assert "detect: OnnxKeypointDetector: params.model_path: a YOLOv8-pose model is required" in capsys.readouterr().err
     pipe.write_text("name: onnx_pnp\ndescription: x\n" + body % ", params: {model_path: /no/such.onnx}")
     assert main(["validate", str(pipe)]) == 2
     assert "model file not found: /no/such.onnx" in capsys.readouterr().err
