@@ -42,7 +42,9 @@ __all__ = [
     "expected_anchors",
     "letterbox",
     "load_yolo",
+    "onnx_metadata",
     "read_model_json",
+    "resolve_model",
     "resolve_model_path",
     "shipped_models_dir",
     "to_blob",
@@ -267,7 +269,7 @@ def unletterbox(decoded: Decoded, r: float, offset: tuple[int, int], image_size:
     return Decoded(boxes, decoded.scores, decoded.classes, kpts)
 
 
-def _metadata(session: Any) -> dict[str, Any]:
+def onnx_metadata(session: Any) -> dict[str, Any]:
     """Ultralytics-style custom metadata: names (dict), kpt_shape (list), imgsz, ... when present."""
     meta = session.get_modelmeta().custom_metadata_map or {}
     out: dict[str, Any] = {}
@@ -360,9 +362,9 @@ def resolve_model_path(path: str | os.PathLike[str]) -> Path:
     raise ConfigError(f"model not found: {given} (looked in {Path.cwd()} and in the shipped models, {shipped})")
 
 
-def _resolve(path: Path) -> tuple[Path, ModelInfo | None]:
+def resolve_model(path: str | os.PathLike[str]) -> tuple[Path, ModelInfo | None]:
     """(ONNX file, model.json or None): a model folder holds model.onnx [+ model.json]; a file's JSON is its sibling."""
-    path = resolve_model_path(path)
+    path = resolve_model_path(path)  # raises ConfigError when neither the path nor a shipped model exists
     onnx_path = path / MODEL_ONNX if path.is_dir() else path
     json_path = onnx_path.with_suffix(".json")
     if not onnx_path.is_file():
@@ -476,9 +478,9 @@ def load_yolo(
         ConfigError: missing or unloadable file, malformed model.json, no class map, or an input
             or output of another shape (the message names the expected and the actual shape).
     """
-    onnx_path, info = _resolve(Path(path).expanduser())
+    onnx_path, info = resolve_model(path)
     session = create_session(onnx_path, threads=threads)
     size = _check_input(session, onnx_path, info, input_size)
-    classes = _class_map(onnx_path, info, _metadata(session), class_obj_ids)
+    classes = _class_map(onnx_path, info, onnx_metadata(session), class_obj_ids)
     _check_output(session, onnx_path, classes, size)
     return YoloSession(session, onnx_path, classes, size, info)

@@ -14,7 +14,6 @@ naming the path. Details: docs/methods/002.md,
 
 from __future__ import annotations
 
-import ast
 from pathlib import Path
 from typing import Any
 
@@ -23,12 +22,11 @@ from pydantic import Field
 
 from posekit.errors import ConfigError, InputError
 from posekit.learn.runtime import (
-    MODEL_ONNX,
     ModelInfo,
     decode_output,
     letterbox,
-    read_model_json,
-    resolve_model_path,
+    onnx_metadata,
+    resolve_model,
     to_blob,
     unletterbox,
 )
@@ -74,8 +72,8 @@ class OnnxKeypointDetector(Detector):
         self._session: Any = None
         self._check_model_path()  # fail when the pipeline is built (posekit validate), not at the first frame
 
-    def _check_model_path(self) -> Path:
-        """The ONNX file (a folder's model.onnx; a shipped model by ``models/<scenario>/<kind>``)."""
+    def _check_model_path(self) -> tuple[Path, ModelInfo | None]:
+        """(ONNX file, its model.json or None) of ``model_path`` (a folder, a file or a shipped model)."""
         p = self.params
         node = type(self).__name__
         if p.model_path is None:
@@ -86,23 +84,9 @@ class OnnxKeypointDetector(Detector):
                 field="params.model_path",
             )
         try:
-            path = resolve_model_path(p.model_path)
+            return resolve_model(p.model_path)
         except ConfigError as err:
             raise ConfigError(err.message, node=node, field="params.model_path") from err
-        path = path / MODEL_ONNX if path.is_dir() else path
-        if not path.is_file():
-            raise ConfigError(f"model file not found: {path}", node=node, field="params.model_path")
-        return path
-
-    def _model_json(self, path: Path) -> ModelInfo | None:
-        """posekit's model.json beside the ONNX file, when there is one."""
-        json_path = path.with_suffix(".json")
-        if not json_path.is_file():
-            return None
-        try:
-            return read_model_json(json_path)
-        except ConfigError as err:
-            raise ConfigError(err.message, node=type(self).__name__, field="params.model_path") from err
 
     def __getstate__(self) -> dict[str, Any]:
         """Picklable (for process executors): the onnxruntime session is re-created where it is used."""
@@ -120,8 +104,7 @@ class OnnxKeypointDetector(Detector):
         """(session, input name, nc, K or None, class index → obj_id, input size S)."""
         p = self.params
         node = type(self).__name__
-        path = self._check_model_path()
-        info = self._model_json(path)
+        path, info = self._check_model_path()
         import onnxruntime as ort
 
         try:
@@ -142,19 +125,14 @@ class OnnxKeypointDetector(Detector):
                 node=node,
                 field="params.input_size",
             )
-        meta = session.get_modelmeta().custom_metadata_map or {}
+        meta = onnx_metadata(session)  # Ultralytics' names and kpt_shape, when an export has them
+        kpt_shape, names = meta.get("kpt_shape"), meta.get("names")
         num_kpts = info.num_keypoints if info else None
-        if num_kpts is None and "kpt_shape" in meta:
-            try:
-                num_kpts = int(ast.literal_eval(meta["kpt_shape"])[0])
-            except (ValueError, SyntaxError, TypeError, IndexError):
-                num_kpts = None
+        if num_kpts is None and isinstance(kpt_shape, (list, tuple)) and kpt_shape:
+            num_kpts = int(kpt_shape[0])
         nc = p.num_classes or (info.num_classes if info else None)
-        if nc is None and "names" in meta:
-            try:
-                nc = len(ast.literal_eval(meta["names"]))
-            except (ValueError, SyntaxError, TypeError):
-                nc = None
+        if nc is None and isinstance(names, (dict, list, tuple)):
+            nc = len(names)
         if nc is None:
             nc = len(p.class_to_obj_id) if p.class_to_obj_id else 1
         if p.class_to_obj_id is not None:
