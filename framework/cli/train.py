@@ -17,6 +17,10 @@ from posekit.cli.app import EXIT_INPUT, app, err_console, out_console
 #: 18 × 800 images at 320 px (boxes of cups in 640×480 frames); keypoints 12 × 800 at 480 px
 #: (sub-pixel corners in 1280×720 frames need the finer input).
 _RECIPES = {"detector": {"epochs": 18, "imgsz": 320}, "keypoints": {"epochs": 12, "imgsz": 480}}
+#: The second keypoint pass (``--crop``): 256 px crops in which the box's longest side is 50–70 %;
+#: the heatmap keypoint head (its terms weighted up: the boxes of centred crops teach the network
+#: little), its aggregated keypoints trained with the L1 term, 8 images per step.
+_CROP_RECIPE = {"epochs": 24, "imgsz": 256, "batch": 8, "fill": (0.5, 0.7), "kpt_l1": 10.0, "heat": 10.0}
 
 
 @app.command("train")
@@ -25,7 +29,9 @@ def train_cmd(
     out: Annotated[Path, typer.Option(help="model folder: model.onnx, model.json, curve.png, checkpoint.pt")],
     models: Annotated[Path | None, typer.Option(help="BOP models folder or meshes (default: the scenario's)")] = None,
     scenario: Annotated[str | None, typer.Option(help="validate on rendered scenes of it, e.g. retail-fallen")] = None,
-    epochs: Annotated[int | None, typer.Option(min=1, help="epochs (default: detector 18, keypoints 12)")] = None,
+    epochs: Annotated[
+        int | None, typer.Option(min=1, help="epochs (default: detector 18, keypoints 12, --crop 24)")
+    ] = None,
     size: Annotated[str, typer.Option(help="size preset: nano or small")] = "nano",
     seed: Annotated[int, typer.Option(min=0, help="seed of the weights, the data and the order")] = 0,
     resume: Annotated[bool, typer.Option(help="continue the run in OUT from its last checkpoint")] = False,
@@ -33,15 +39,20 @@ def train_cmd(
     images_per_epoch: Annotated[int, typer.Option(min=1, help="generated training images per epoch")] = 800,
     imgsz: Annotated[
         int | None,
-        typer.Option(min=32, help="square network input, px, multiple of 32 (default: detector 320, keypoints 480)"),
+        typer.Option(
+            min=32, help="square input, px, multiple of 32 (default: detector 320, keypoints 480, --crop 256)"
+        ),
     ] = None,
-    batch: Annotated[int, typer.Option(min=1, help="images per optimiser step")] = 16,
+    batch: Annotated[int | None, typer.Option(min=1, help="images per optimiser step (default 16, --crop 8)")] = None,
     backgrounds: Annotated[
         Path | None, typer.Option(help="a folder of background images (photos of your work cell), mixed with textures")
     ] = None,
     workers: Annotated[
         int, typer.Option(min=0, help="data-generating processes (0: in the trainer); one outpaces training")
     ] = 1,
+    crop: Annotated[
+        bool, typer.Option(help="keypoints: train the second pass, run on a crop around each first-pass box")
+    ] = False,
 ) -> None:
     """Train a YOLO-style detector or keypoint model from meshes on the CPU; write model.onnx + model.json."""
     try:
@@ -51,16 +62,21 @@ def train_cmd(
         err_console.print(f"error: posekit train needs torch and onnx ({err.name} is missing): install the learn "
                           "extra, pip install 'posekit[learn]'", highlight=False, markup=False)  # fmt: skip
         raise typer.Exit(EXIT_INPUT) from err
+    from posekit.learn.loss import LossConfig
     from posekit.learn.train import TrainConfig, resolve_source, run_training
 
-    recipe = _RECIPES.get(kind, _RECIPES["detector"])  # an unknown kind fails in TrainConfig, naming it
+    recipe = _CROP_RECIPE if crop else _RECIPES.get(kind, _RECIPES["detector"])  # a bad kind fails in TrainConfig
     epochs = epochs if epochs is not None else recipe["epochs"]
     imgsz = imgsz if imgsz is not None else recipe["imgsz"]
-
+    batch = batch if batch is not None else recipe.get("batch", 16)
+    extra = {}
+    if crop:
+        extra = {"crop_fill": recipe["fill"], "loss": LossConfig(kpt_l1=recipe["kpt_l1"], heat=recipe["heat"])}
     config = TrainConfig(kind=kind, size=size, epochs=epochs, images_per_epoch=images_per_epoch, batch=batch,
-                         imgsz=imgsz, seed=seed, threads=threads, workers=workers)  # fmt: skip
+                         imgsz=imgsz, seed=seed, threads=threads, workers=workers, **extra)  # fmt: skip
     command = " ".join(
-        ["posekit", "train", kind, "--out", str(out)] + (["--models", str(models)] if models else [])
+        ["posekit", "train", kind] + (["--crop"] if crop else []) + ["--out", str(out)]
+        + (["--models", str(models)] if models else [])
         + (["--scenario", scenario] if scenario else []) + (["--backgrounds", str(backgrounds)] if backgrounds else [])
         + [f"--epochs={epochs}", f"--size={size}", f"--seed={seed}",
         f"--images-per-epoch={images_per_epoch}", f"--imgsz={imgsz}", f"--batch={batch}"]

@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from posekit.geometry.keypoints import KeypointMirror
+from posekit.learn.crops import crop_fill_mid
 from posekit.learn.models import STRIDES, ExportWrapper, YoloNet, count_parameters
 from posekit.learn.runtime import MODEL_JSON, PAD_VALUE, expected_anchors
 
@@ -125,6 +127,8 @@ def write_model_json(
     keypoint_names: Sequence[str] = (),
     training: Mapping[str, Any] | None = None,
     metrics: Mapping[str, Any] | None = None,
+    crop_fill: tuple[float, float] | None = None,
+    keypoint_mirror: KeypointMirror | None = None,
 ) -> Path:
     """Write ``folder/model.json`` describing ``folder/model.onnx``.
 
@@ -134,6 +138,9 @@ def write_model_json(
         classes: (name, obj_id) per class index.
         keypoint_names: one per keypoint (keypoint models).
         training: the command, config and seed of the run; metrics: the validation metrics.
+        crop_fill: the (low, high) fill of a crop-mode model (the second keypoint pass).
+        keypoint_mirror: the keypoints' mirror symmetry, when the model was trained modulo it
+            (its keypoints are relabelled by their winding at inference).
     """
     folder = Path(folder)
     w, h = int(input_size[0]), int(input_size[1])
@@ -164,8 +171,20 @@ def write_model_json(
             + ("; x, y (input px), visibility (sigmoid) per keypoint" if net.nk else ""),
         },
         "classes": [{"index": i, "name": str(n), "obj_id": int(o)} for i, (n, o) in enumerate(classes)],
-        "keypoints": {"names": [str(n) for n in keypoint_names]} if net.nk else None,
+        "keypoints": {
+            "names": [str(n) for n in keypoint_names],
+            **({"mirror": keypoint_mirror.to_json()} if keypoint_mirror else {}),
+        }
+        if net.nk
+        else None,
         "onnx": {"file": onnx_path.name, "opset": OPSET, "sha256": _sha256(onnx_path) if onnx_path.is_file() else None},
+        "crop": None
+        if crop_fill is None
+        else {
+            "fill": crop_fill_mid(crop_fill),
+            "trained_fill": [float(f) for f in crop_fill],
+            "use": "second pass: the square crop around a first-pass box, side = the box's longest side / fill",
+        },
         "training": dict(training or {}),
         "metrics": dict(metrics or {}),
         "posekit_version": posekit_version(),

@@ -13,7 +13,13 @@ sum of the targets. Box: (1 − CIoU) on positives, weighted by their target sco
 cross-entropy of the two bins around each true distance, weighted by linear interpolation.
 Keypoints (pose model): an OKS-style term ``1 − exp(−d² / (8 σ² · area))`` on labelled keypoints
 of positives (d in px, area of the true box), and a BCE of the visibility logit against
-"labelled". The total is the gain-weighted sum.
+"labelled"; optionally an L1 term ``(|dx| + |dy|) / √area``, whose pull does not fade with the
+distance as the OKS term's does (a keypoint far off, e.g. at the wrong corner, still moves).
+With the heatmap keypoint head (one central object per image: the target whose box centre is
+nearest the image centre) the keypoint terms are: the L1 term on the aggregated keypoints; the
+cross-entropy of the heat softmax against a Gaussian of σ = one cell around the true point, plus
+the L1 of the cells' votes weighted by that Gaussian (``heat`` gain); and the visibility BCE.
+The total is the gain-weighted sum.
 """
 
 from __future__ import annotations
@@ -39,6 +45,8 @@ class LossConfig:
         box, cls, dfl, kpt, kobj: loss gains.
         top_k, alpha, beta: task-aligned assigner (candidates per box, score and IoU exponents).
         kpt_sigma: σ of the OKS-style keypoint term, as a fraction of √area of the box.
+        kpt_l1: gain of the L1 keypoint term (0: off, YOLOv8's loss).
+        heat: gain of the heatmap terms (heatmap keypoint head only).
     """
 
     box: float = 7.5
@@ -50,6 +58,8 @@ class LossConfig:
     alpha: float = 0.5
     beta: float = 6.0
     kpt_sigma: float = 0.1
+    kpt_l1: float = 0.0
+    heat: float = 1.0
 
 
 @dataclass
@@ -183,9 +193,15 @@ class YoloLoss:
             dfl = self._dfl(p["dist"][fg], anchor_px, target_boxes[fg], stride)
             parts["dfl"] = (dfl * weight).sum() / norm
         total = cfg.cls * parts["cls"] + cfg.box * parts["box"] + cfg.dfl * parts["dfl"]
-        if net.nk and targets.keypoints is not None:
-            parts["kpt"], parts["kobj"] = self._keypoints(p, gt_index, fg, targets)
+        if net.heatmap and targets.keypoints is not None:
+            parts["heat"], parts["kpt_l1"], parts["kobj"] = self._heat_keypoints(p, targets)
+            total = total + cfg.heat * parts["heat"] + cfg.kpt_l1 * parts["kpt_l1"] + cfg.kobj * parts["kobj"]
+        elif net.nk and targets.keypoints is not None:
+            parts["kpt"], parts["kobj"], l1 = self._keypoints(p, gt_index, fg, targets)
             total = total + cfg.kpt * parts["kpt"] + cfg.kobj * parts["kobj"]
+            if cfg.kpt_l1 > 0:
+                parts["kpt_l1"] = l1
+                total = total + cfg.kpt_l1 * l1
         return total, {k: float(v.detach()) for k, v in parts.items()}
 
     def _dfl(
@@ -202,10 +218,45 @@ class YoloLoss:
         hi = logp.gather(-1, (left + 1)[..., None])[..., 0]
         return -(lo * (1 - w_right) + hi * w_right).mean(dim=-1)
 
+    def _heat_keypoints(self, p: dict[str, torch.Tensor], targets: Targets) -> tuple[torch.Tensor, ...]:
+        """(heatmap CE + vote L1, aggregated L1, visibility BCE) of each image's central target."""
+        assert targets.keypoints is not None
+        cells = p["heat_cells"]  # (M, 2) px
+        size = cells.max(dim=0).values + cells.min(dim=0).values  # twice the image centre
+        centre = 0.5 * (targets.boxes[..., :2] + targets.boxes[..., 2:])  # (B, M_gt, 2)
+        dist = ((centre - 0.5 * size) ** 2).sum(-1).masked_fill(~targets.mask, float("inf"))
+        pick = dist.argmin(dim=1)  # (B,)
+        has = targets.mask.any(dim=1)
+        rows = torch.arange(len(pick))
+        gt = targets.keypoints[rows, pick]  # (B, K, 3)
+        box = targets.boxes[rows, pick]
+        root_area = ((box[:, 2] - box[:, 0]) * (box[:, 3] - box[:, 1])).clamp(min=1.0).sqrt()[:, None]
+        agg = p["kpt_agg"]
+        mirror = getattr(self.model, "keypoint_mirror", None)
+        if mirror is not None:  # a mirror-symmetric layout: train each image on its cheaper labelling
+            swapped = gt[:, list(mirror.permutation)]
+
+            def cost(t: torch.Tensor) -> torch.Tensor:
+                return ((agg[..., :2] - t[..., :2]).abs().sum(-1) * (t[..., 2] > 0)).sum(-1)
+
+            gt = torch.where((cost(swapped) < cost(gt)).detach()[:, None, None], swapped, gt)
+        labelled = (gt[..., 2] > 0).float() * has[:, None].float()  # (B, K)
+        n = labelled.sum().clamp(min=1.0)
+        l1 = ((agg[..., :2] - gt[..., :2]).abs().sum(-1) / root_area * labelled).sum() / n
+        stride = float(cells[1, 0] - cells[0, 0]) if len(cells) > 1 else 1.0
+        d2 = ((cells[None, None] - gt[..., None, :2]) ** 2).sum(-1)  # (B, K, M)
+        q = torch.softmax(-d2 / (2.0 * stride**2), dim=-1)  # a Gaussian of σ = one cell, normalised
+        ce = -(q * p["heat"].log_softmax(dim=-1)).sum(-1)
+        votes = ((p["heat_xy"] - gt[..., None, :2]).abs().sum(-1) / stride * q).sum(-1)
+        heat = ((ce + votes) * labelled).sum() / n
+        vis = nnf.binary_cross_entropy_with_logits(agg[..., 2], labelled, reduction="none")
+        vis = (vis * has[:, None].float()).sum() / (has.sum() * labelled.shape[1]).clamp(min=1)
+        return heat, l1, vis
+
     def _keypoints(
         self, p: dict[str, torch.Tensor], gt_index: torch.Tensor, fg: torch.Tensor, targets: Targets
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(OKS-style location loss, visibility BCE) over the positives' keypoints."""
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(OKS-style location loss, visibility BCE, L1 location loss) over the positives' keypoints."""
         assert targets.keypoints is not None
         b, n = gt_index.shape
         kp = targets.keypoints  # (B, M, K, 3)
@@ -213,7 +264,7 @@ class YoloLoss:
         tgt = kp.gather(1, gt_index[..., None, None].expand(b, n, k, 3))[fg]  # (P, K, 3)
         if tgt.shape[0] == 0:
             zero = p["kpt"].sum() * 0.0
-            return zero, zero
+            return zero, zero, zero
         box = targets.boxes.gather(1, gt_index[..., None].expand(b, n, 4))[fg]
         anchors = p["anchors"][None].expand(b, n, 2)[fg]
         strides = p["strides"][None].expand(b, n, 1)[fg]
@@ -225,4 +276,6 @@ class YoloLoss:
         e = d2 / (8.0 * self.cfg.kpt_sigma**2 * area[:, None])
         oks = ((1.0 - torch.exp(-e)) * labelled).sum(-1) / labelled.sum(-1).clamp(min=1.0)
         vis = nnf.binary_cross_entropy_with_logits(raw[..., 2], labelled)
-        return oks.mean(), vis
+        l1 = ((xy - tgt[..., :2]).abs().sum(-1) / area[:, None].sqrt() * labelled).sum(-1)
+        l1 = l1 / labelled.sum(-1).clamp(min=1.0)
+        return oks.mean(), vis, l1.mean()

@@ -13,16 +13,25 @@ Layout (described in docs, written from the YOLOv8 documentation's description, 
   the pose model, a keypoint branch of (x, y, visibility) per keypoint.
 
 Anchor points are the cell centres ``(i + 0.5, j + 0.5)`` in stride units. A keypoint decodes as
-``(anchor + 2 · raw − 0.5) · stride``. :meth:`YoloNet.inference` gives the export layout of
-YOLOv8: ``(B, 4 + nc, N)`` with boxes as cx, cy, w, h in input pixels and class scores after the
-sigmoid, plus ``3K`` rows of keypoint x, y (px) and visibility (after the sigmoid) for the pose
-model: ``(B, 4 + nc + 3K, N)``.
+``(anchor + 2 · raw − 0.5) · stride``.
+
+The **heatmap keypoint head** (``keypoint_head="heatmap"``, the crop model of the second pass,
+:mod:`posekit.learn.crops`) replaces the per-anchor keypoint branches: one branch on the stride-8
+map gives, per cell and keypoint, a heat logit, a position (decoded as above: a vote from that
+cell) and a visibility logit. The keypoint is the softmax-weighted mean of the cells' votes
+(integral regression), so it is sub-pixel and learnt from local appearance; it describes the
+image's one central object and every anchor carries it in the export.
+
+:meth:`YoloNet.inference` gives the export layout of YOLOv8: ``(B, 4 + nc, N)`` with boxes as cx,
+cy, w, h in input pixels and class scores after the sigmoid, plus ``3K`` rows of keypoint x, y
+(px) and visibility (after the sigmoid) for the pose model: ``(B, 4 + nc + 3K, N)``.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -30,6 +39,7 @@ from torch import nn
 from posekit.errors import ConfigError
 
 __all__ = [
+    "KEYPOINT_HEADS",
     "PRESETS",
     "STRIDES",
     "ArchPreset",
@@ -41,6 +51,8 @@ __all__ = [
 
 #: The output strides of the three detection levels (P3, P4, P5).
 STRIDES = (8, 16, 32)
+#: Keypoint heads: per-anchor regression (YOLOv8-pose) or a stride-8 heatmap (one object per image).
+KEYPOINT_HEADS = ("anchor", "heatmap")
 
 
 @dataclass(frozen=True)
@@ -209,8 +221,20 @@ class YoloNet(nn.Module):
 
     bins: torch.Tensor  # the DFL bin values 0 .. reg_max − 1 (a buffer)
 
-    def __init__(self, num_classes: int, size: str = "nano", num_keypoints: int = 0) -> None:
+    def __init__(
+        self, num_classes: int, size: str = "nano", num_keypoints: int = 0, keypoint_head: str = "anchor"
+    ) -> None:
         super().__init__()
+        if keypoint_head not in KEYPOINT_HEADS:
+            raise ConfigError(f"keypoint_head: expected one of {list(KEYPOINT_HEADS)}, got {keypoint_head!r}",
+                              field="keypoint_head")  # fmt: skip
+        self.keypoint_head = keypoint_head
+        #: the mirror symmetry of the keypoint layout (:func:`posekit.geometry.keypoints.keypoint_mirror`):
+        #: the heatmap loss takes each image's cheaper labelling, predictions are relabelled by winding
+        self.keypoint_mirror: Any = None
+        #: sharpness of the heat softmax that weighs the cells' votes: 1 in training; the export's is
+        #: chosen on the validation crops (a sharper weighting trusts the cells nearest the point)
+        self.heat_temperature = 1.0
         if size not in PRESETS:
             raise ConfigError(f"unknown size preset {size!r}; known: {', '.join(PRESETS)}", field="size")
         if num_classes < 1 or num_keypoints < 0:
@@ -226,7 +250,9 @@ class YoloNet(nn.Module):
         c_cls = max(self.preset.head_width, chans[0] // 2, min(self.nc, 100))
         self.box_head = nn.ModuleList(_branch(c, c_box, 4 * self.reg_max) for c in chans)
         self.cls_head = nn.ModuleList(_branch(c, c_cls, self.nc) for c in chans)
-        if self.nk:
+        if self.nk and keypoint_head == "heatmap":
+            self.heat_head = _branch(chans[0], max(self.preset.head_width, 4 * self.nk), 4 * self.nk)
+        elif self.nk:
             c_kpt = max(self.preset.head_width, chans[0] // 4, 3 * self.nk)
             self.kpt_head = nn.ModuleList(_branch(c, c_kpt, 3 * self.nk) for c in chans)
         self.register_buffer("bins", torch.arange(self.reg_max, dtype=torch.float32), persistent=False)
@@ -240,17 +266,29 @@ class YoloNet(nn.Module):
 
     def arch(self) -> dict[str, object]:
         """The architecture as JSON (for model.json)."""
-        return {"family": "posekit-yolo", "size": self.size, "strides": list(STRIDES), **asdict(self.preset)}
+        out = {"family": "posekit-yolo", "size": self.size, "strides": list(STRIDES), **asdict(self.preset)}
+        if self.nk:
+            out["keypoint_head"] = self.keypoint_head
+        if self.heatmap:
+            out["heat_temperature"] = self.heat_temperature
+        return out
+
+    @property
+    def heatmap(self) -> bool:
+        return bool(self.nk) and self.keypoint_head == "heatmap"
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """Raw per-level maps ``(B, 4·reg_max + nc + 3K, H_l, W_l)``: DFL logits, class logits, keypoints."""
+        """Raw per-level maps ``(B, 4·reg_max + nc + 3K, H_l, W_l)``: DFL logits, class logits, keypoints;
+        with the heatmap head the levels have no keypoint rows and a last map ``(B, 4K, H_0, W_0)`` follows."""
         feats = self.neck(self.backbone(x))
         out = []
         for i, f in enumerate(feats):
             parts = [self.box_head[i](f), self.cls_head[i](f)]
-            if self.nk:
+            if self.nk and not self.heatmap:
                 parts.append(self.kpt_head[i](f))
             out.append(torch.cat(parts, dim=1))
+        if self.heatmap:
+            out.append(self.heat_head(feats[0]))
         return out
 
     def flatten(self, maps: list[torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -261,6 +299,8 @@ class YoloNet(nn.Module):
             (only for the pose model); anchors: (N, 2) stride units; strides: (N, 1).
         """
         b = maps[0].shape[0]
+        heat = maps[3] if self.heatmap else None
+        maps = maps[:3]
         flat = torch.cat([m.flatten(2) for m in maps], dim=2).transpose(1, 2)  # (B, N, C)
         anchors, strides = make_anchors([(int(m.shape[2]), int(m.shape[3])) for m in maps], STRIDES)
         r4 = 4 * self.reg_max
@@ -270,9 +310,32 @@ class YoloNet(nn.Module):
             "anchors": anchors.to(flat.device),
             "strides": strides.to(flat.device),
         }
-        if self.nk:
+        if heat is not None:
+            out |= self._flatten_heat(heat)
+        elif self.nk:
             out["kpt"] = flat[..., r4 + self.nc :].reshape(b, -1, self.nk, 3)
         return out
+
+    def _flatten_heat(self, heat: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The heatmap head's map (B, 4K, H, W) as per-cell tensors and the aggregated keypoints.
+
+        Returns:
+            heat: (B, K, M) logits over the M = H·W cells; heat_xy: (B, K, M, 2) each cell's vote
+            (input px); heat_cells: (M, 2) cell centres (input px); kpt_agg: (B, K, 3) keypoint
+            x, y (px) and visibility logit, the softmax-weighted means over the cells.
+        """
+        b, _, h, w = heat.shape
+        k, s = self.nk, STRIDES[0]
+        cells, _ = make_anchors([(int(h), int(w))], (s,))
+        cells = cells.to(heat.device)
+        flat = heat.flatten(2)  # (B, 4K, M)
+        logits = flat[:, :k]
+        raw = flat[:, k : 3 * k].reshape(b, k, 2, -1).transpose(2, 3)  # (B, K, M, 2)
+        xy = (cells + 2.0 * raw - 0.5) * s
+        vis = flat[:, 3 * k :]
+        weight = (logits * self.heat_temperature).softmax(dim=-1)
+        agg = torch.cat([(weight[..., None] * xy).sum(2), (weight * vis).sum(2, keepdim=True)], dim=-1)
+        return {"heat": logits, "heat_xy": xy, "heat_cells": cells * s - 0.5, "kpt_agg": agg}
 
     def decode_ltrb(self, dist: torch.Tensor) -> torch.Tensor:
         """DFL logits (B, N, 4, reg_max) → expected distances (B, N, 4) in stride units."""
@@ -287,7 +350,11 @@ class YoloNet(nn.Module):
         centre = (a + (rb - lt) / 2) * s
         wh = (lt + rb) * s
         parts = [centre, wh, p["cls"].sigmoid()]
-        if self.nk:
+        if self.heatmap:
+            agg = p["kpt_agg"]  # (B, K, 3): the same keypoints on every anchor
+            kp = torch.cat([agg[..., :2], agg[..., 2:].sigmoid()], dim=-1).flatten(1)
+            parts.append(kp[:, None, :].expand(-1, a.shape[0], -1))
+        elif self.nk:
             k = p["kpt"]
             xy = (a[:, None, :] + 2.0 * k[..., :2] - 0.5) * s[:, None, :]
             parts.append(torch.cat([xy, k[..., 2:].sigmoid()], dim=-1).flatten(2))
@@ -305,11 +372,13 @@ class ExportWrapper(nn.Module):
         return self.net.inference(images)
 
 
-def build_model(num_classes: int, size: str = "nano", num_keypoints: int = 0, *, seed: int = 0) -> YoloNet:
+def build_model(
+    num_classes: int, size: str = "nano", num_keypoints: int = 0, *, seed: int = 0, keypoint_head: str = "anchor"
+) -> YoloNet:
     """A freshly initialised :class:`YoloNet`, the weights a function of ``seed`` alone."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return YoloNet(num_classes, size, num_keypoints)
+        return YoloNet(num_classes, size, num_keypoints, keypoint_head)
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 
 from posekit.errors import ConfigError, InputError
+from posekit.geometry.keypoints import KeypointMirror
 
 __all__ = [
     "MODEL_JSON",
@@ -66,6 +67,9 @@ class ModelInfo:
         class_names: name of each class index; class_obj_ids: obj_id of each class index.
         keypoint_names: name of each keypoint (empty for a detector).
         pad_value: letterbox grey; scale: factor from uint8 to the network's input.
+        crop_fill: a second-pass (crop) model's fill (:mod:`posekit.learn.crops`), None otherwise.
+        keypoint_mirror: the mirror symmetry the keypoints are labelled modulo (relabel them by
+            :func:`posekit.geometry.keypoints.relabel_by_winding`), None otherwise.
         raw: the whole JSON document.
     """
 
@@ -77,6 +81,8 @@ class ModelInfo:
     keypoint_names: tuple[str, ...] = ()
     pad_value: int = PAD_VALUE
     scale: float = 1.0 / 255.0
+    crop_fill: float | None = None
+    keypoint_mirror: KeypointMirror | None = None
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -128,6 +134,11 @@ def read_model_json(path: str | os.PathLike[str]) -> ModelInfo:
     kpt_names = tuple(str(n) for n in kpts.get("names", ())) if isinstance(kpts, dict) else ()
     if kind == "keypoints" and not kpt_names:
         raise ConfigError(f"{path}: keypoints.names: a keypoint model needs its keypoint names")
+    mirror = _mirror(kpts.get("mirror") if isinstance(kpts, dict) else None, len(kpt_names), path)
+    crop = doc.get("crop")
+    fill = crop.get("fill") if isinstance(crop, dict) else None
+    if crop is not None and (not isinstance(fill, (int, float)) or isinstance(fill, bool) or not 0 < fill <= 1):
+        raise ConfigError(f"{path}: crop.fill: expected a number in (0, 1], got {fill!r}")
     return ModelInfo(
         kind=kind,
         input_width=width,
@@ -137,8 +148,27 @@ def read_model_json(path: str | os.PathLike[str]) -> ModelInfo:
         keypoint_names=kpt_names,
         pad_value=int(inp.get("pad_value", PAD_VALUE)),
         scale=float(inp.get("scale", 1.0 / 255.0)),
+        crop_fill=None if fill is None else float(fill),
+        keypoint_mirror=mirror,
         raw=doc,
     )
+
+
+def _mirror(doc: Any, k: int, path: Path) -> KeypointMirror | None:
+    """``keypoints.mirror`` of a model.json, checked (a permutation of the K keypoints)."""
+    if doc is None:
+        return None
+    try:
+        perm = tuple(int(i) for i in doc["permutation"])
+        polygon = tuple(int(i) for i in doc["polygon"])
+        sign = int(doc["image_sign"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise ConfigError(
+            f"{path}: keypoints.mirror: expected permutation, polygon and image_sign, got {doc!r}"
+        ) from err
+    if sorted(perm) != list(range(k)) or not set(polygon) <= set(range(k)) or len(polygon) < 3 or sign not in (-1, 1):
+        raise ConfigError(f"{path}: keypoints.mirror: not a mirror of {k} keypoints: {doc!r}")
+    return KeypointMirror(perm, polygon, sign)
 
 
 def create_session(path: str | os.PathLike[str], *, threads: int | None = None) -> Any:

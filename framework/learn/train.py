@@ -31,10 +31,12 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from posekit.errors import ConfigError
+from posekit.geometry.keypoints import KeypointMirror, keypoint_mirror
+from posekit.learn.crops import crop_fill_mid
 from posekit.learn.loss import LossConfig, Targets, YoloLoss
 from posekit.learn.models import PRESETS, YoloNet, build_model, count_parameters
 from posekit.learn.runtime import letterbox
-from posekit.learn.validate import ValSet, evaluate, plot_curve, sampler_valset, scenario_valset
+from posekit.learn.validate import ValSet, crop_valset, evaluate, plot_curve, sampler_valset, scenario_valset
 from posekit.types import ObjectModel
 
 __all__ = [
@@ -70,6 +72,9 @@ class TrainConfig:
         lr, weight_decay, warmup_steps, final_lr: AdamW and the schedule (final lr as a fraction).
         ema_decay, ema_tau: EMA decay, ramped up as 1 − exp(−updates / tau).
         loss: the loss gains and assigner settings.
+        crop_fill: crop mode, the second keypoint pass (:mod:`posekit.learn.crops`): images are
+            ``imgsz`` squares around one target whose box's longest side is this share (low, high)
+            of the side, and the network has the heatmap keypoint head; None: whole frames.
     """
 
     kind: str = "detector"
@@ -88,8 +93,11 @@ class TrainConfig:
     ema_decay: float = 0.9999
     ema_tau: float = 500.0
     loss: LossConfig = field(default_factory=LossConfig)
+    crop_fill: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.crop_fill is not None:
+            object.__setattr__(self, "crop_fill", (float(self.crop_fill[0]), float(self.crop_fill[1])))
         checks = [
             ("kind", self.kind in _KINDS, f"one of {list(_KINDS)}"),
             ("size", self.size in PRESETS, f"one of {list(PRESETS)}"),
@@ -99,6 +107,12 @@ class TrainConfig:
             ("imgsz", self.imgsz >= 32 and self.imgsz % 32 == 0, "a multiple of 32, ≥ 32"),
             ("workers", self.workers >= 0, "≥ 0"),
             ("threads", self.threads is None or self.threads >= 1, "≥ 1"),
+            (
+                "crop_fill",
+                self.crop_fill is None or 0 < self.crop_fill[0] <= self.crop_fill[1] <= 1,
+                "(low, high) with 0 < low ≤ high ≤ 1",
+            ),
+            ("crop_fill", self.crop_fill is None or self.kind == "keypoints", "None for a detector"),
         ]
         for name, ok, want in checks:
             if not ok:
@@ -279,7 +293,8 @@ class Trainer:
         torch.manual_seed(config.seed)
         random.seed(config.seed)
         self.np_rng = np.random.default_rng(config.seed)  # the sample order within each epoch
-        self.model = build_model(num_classes, config.size, num_keypoints, seed=config.seed)
+        head = "heatmap" if config.crop_fill is not None else "anchor"  # the crop model sees one central object
+        self.model = build_model(num_classes, config.size, num_keypoints, seed=config.seed, keypoint_head=head)
         self.model.reset_head_bias(config.imgsz)
         self.loss = YoloLoss(self.model, config.loss)
         self.opt = torch.optim.AdamW(_param_groups(self.model, config.weight_decay), lr=config.lr, betas=(0.937, 0.999))
@@ -495,24 +510,36 @@ def resolve_source(models_dir: str | os.PathLike[str] | None, scenario: str | No
 
 
 def build_sampler(
-    source: Any, table: ClassTable, *, seed: int, imgsz: int, background_dir: str | os.PathLike[str] | None = None
+    source: Any,
+    table: ClassTable,
+    *,
+    seed: int,
+    imgsz: int,
+    background_dir: str | os.PathLike[str] | None = None,
+    crop_fill: tuple[float, float] | None = None,
 ) -> Any:
     """The cut-and-paste generator of paper 000 §III-A (:mod:`posekit.learn.data`) for a run;
     ``background_dir``: a folder of background images (photos of the work cell), mixed with textures.
 
     Its images have the size of the target camera's frame letterboxed into ``imgsz`` (and
     :func:`prepare_sample` pads them to the square), with the camera scaled alike: objects and
-    grey bands then look as they will at inference.
+    grey bands then look as they will at inference. With ``crop_fill`` (crop mode) they are
+    ``imgsz`` squares around one target, as :mod:`posekit.learn.crops` cuts them from frames.
     """
     from posekit.datasets.synth import scaled_intrinsics
     from posekit.learn.data import DetectionSampler
+    from posekit.learn.data.config import CutPasteConfig
 
     intr = source.intrinsics
     r = min(imgsz / intr.width, imgsz / intr.height)
     w, h = max(32, round(intr.width * r)), max(32, round(intr.height * r))
-    from posekit.learn.data.config import CutPasteConfig
-
-    base = CutPasteConfig(background_dir=Path(background_dir)) if background_dir is not None else None
+    fields: dict[str, Any] = {}
+    if background_dir is not None:
+        fields["background_dir"] = Path(background_dir)
+    if crop_fill is not None:
+        fields["crop_fill"] = tuple(crop_fill)
+        w = h = imgsz
+    base = CutPasteConfig(**fields) if fields else None
     return DetectionSampler(source.models, source.config(base), seed=seed, image_size=(w, h),
                             class_ids=list(table.obj_ids), intrinsics=scaled_intrinsics(intr, w, h))  # fmt: skip
 
@@ -570,12 +597,21 @@ def run_training(
     with _progress_bar(progress) as bar:
         if sampler is None:
             shots = bar.add_task("rendering the object shots", total=None, info="")
-            sampler = build_sampler(source, table, seed=config.seed, imgsz=config.imgsz, background_dir=background_dir)
+            sampler = build_sampler(source, table, seed=config.seed, imgsz=config.imgsz, background_dir=background_dir,
+                                    crop_fill=config.crop_fill)  # fmt: skip
             bar.remove_task(shots)
         if val is None:
             val = _validation_set(source.models, scenario, table, sampler, out, config.seed, val_frames, bar)
+            if (
+                config.crop_fill is not None
+                and scenario is not None
+                and _same_objects(source.models, scenario, table.obj_ids)
+            ):
+                val = crop_valset(val, config.imgsz, crop_fill_mid(config.crop_fill))
         trainer = Trainer(config, num_classes=len(table.obj_ids), num_keypoints=table.num_keypoints, sampler=sampler,
                           out_dir=out, val=val, class_obj_ids=table.obj_ids)  # fmt: skip
+        mirror = table_mirror(source.models, table) if trainer.model.heatmap else None
+        trainer.model.keypoint_mirror = trainer.ema.module.keypoint_mirror = mirror  # the loss; validation
         task = bar.add_task("epoch", total=config.epochs * steps, info="")
 
         def step(i: int, parts: dict[str, float]) -> None:
@@ -593,8 +629,35 @@ def run_training(
                               f"{record['images_per_s']:.1f} img/s", highlight=False)  # fmt: skip
 
         result = trainer.fit(resume=resume, on_step=step, on_epoch=epoch_done)
-    finish(trainer, result, table, val, scenario=scenario, command=command)
+    finish(trainer, result, table, val, scenario=scenario, command=command, mirror=mirror)
     return result
+
+
+#: heat temperatures tried for the export of a heatmap model (1: as trained)
+HEAT_TEMPERATURES = (1.0, 2.0, 3.0, 5.0, 10.0)
+
+
+def choose_heat_temperature(
+    model: YoloNet, val: ValSet, class_obj_ids: Sequence[int], imgsz: int
+) -> dict[str, float | None]:
+    """Set ``model.heat_temperature`` to the one of :data:`HEAT_TEMPERATURES` with the least validation
+    keypoint median (ties and no keypoints: the lowest); returns the median of each."""
+    medians: dict[str, float | None] = {}
+    for t in HEAT_TEMPERATURES:
+        model.heat_temperature = t
+        medians[str(t)] = evaluate(model, val, class_obj_ids, imgsz).get("val_kpt_median_px")
+    scored = [(m, t) for t, m in zip(HEAT_TEMPERATURES, medians.values(), strict=True) if m is not None]
+    model.heat_temperature = min(scored)[1] if scored else 1.0
+    return medians
+
+
+def table_mirror(models: Mapping[int, ObjectModel], table: ClassTable) -> KeypointMirror | None:
+    """The keypoints' mirror symmetry when every class has the same one (:func:`keypoint_mirror`)."""
+    found = set()
+    for o in table.obj_ids:
+        keypoints = np.asarray(models[o].annotations["keypoints"]).reshape(-1, 3)
+        found.add(keypoint_mirror(keypoints, models[o].annotations.get("up_axis")))
+    return found.pop() if len(found) == 1 else None
 
 
 def _validation_set(
@@ -624,7 +687,14 @@ _HELD_OUT = 1 << 40  # sampler indices of the held-out validation samples (train
 
 
 def finish(
-    trainer: Trainer, result: TrainResult, table: ClassTable, val: ValSet, *, scenario: str | None, command: str | None
+    trainer: Trainer,
+    result: TrainResult,
+    table: ClassTable,
+    val: ValSet,
+    *,
+    scenario: str | None,
+    command: str | None,
+    mirror: KeypointMirror | None = None,
 ) -> dict[str, Path]:
     """Write ``model.onnx`` (the EMA weights), ``model.json`` and ``curve.png`` into the run's folder."""
     from posekit.learn.export import export_onnx, onnx_parity, write_model_json
@@ -632,6 +702,7 @@ def finish(
 
     cfg, out = trainer.cfg, result.out_dir
     size = (cfg.imgsz, cfg.imgsz)
+    temperatures = choose_heat_temperature(result.model, val, table.obj_ids, cfg.imgsz) if result.model.heatmap else {}
     onnx_path = export_onnx(result.model, out / "model.onnx", input_size=size, class_names=table.names)
     probe = letterbox(val.images[0], cfg.imgsz)[0] if len(val) else np.full((*size, 3), 114, np.uint8)
     parity = onnx_parity(result.model, onnx_path, to_blob(probe))
@@ -646,6 +717,9 @@ def finish(
     }
     if table.num_keypoints:
         metrics["kpt_median_px"] = last.get("val_kpt_median_px")
+    if temperatures:  # the validation keypoint median (px) at each heat temperature tried
+        metrics["kpt_median_px_by_heat_temperature"] = temperatures
+        metrics["kpt_median_px"] = temperatures[str(result.model.heat_temperature)]
     training = {
         "command": command,
         "config": cfg.to_dict(),
@@ -657,6 +731,7 @@ def finish(
     }
     json_path = write_model_json(out, net=result.model, kind=cfg.kind, input_size=size,
                                  classes=list(zip(table.names, table.obj_ids, strict=True)),
-                                 keypoint_names=table.keypoint_names, training=training, metrics=metrics)  # fmt: skip
+                                 keypoint_names=table.keypoint_names, training=training, metrics=metrics,
+                                 crop_fill=cfg.crop_fill, keypoint_mirror=mirror)  # fmt: skip
     curve = plot_curve(result.history, out / "curve.png", title=f"{cfg.kind} {cfg.size} {cfg.imgsz}px")
     return {"onnx": onnx_path, "json": json_path, "curve": curve}

@@ -20,11 +20,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from posekit.geometry.keypoints import relabel_by_winding
 from posekit.learn.runtime import decode_output, letterbox, to_blob, unletterbox
 from posekit.metrics.detection import DetectionImage, evaluate_detections, match_detections
 from posekit.types import ObjectModel
 
-__all__ = ["ValSet", "evaluate", "plot_curve", "sampler_valset", "scenario_valset"]
+__all__ = ["ValSet", "crop_valset", "evaluate", "plot_curve", "sampler_valset", "scenario_valset"]
 
 _MIN_VISIB = 0.1  # GT instances less visible than this are not counted (BOP19 targets' rule)
 
@@ -107,6 +108,27 @@ def scenario_valset(
     return val
 
 
+def crop_valset(val: ValSet, size: int, fill: float) -> ValSet:
+    """The second-pass view of ``val``: per GT box, the ``size`` px square crop around it
+    (:func:`posekit.learn.crops.crop_affine` with ``fill``), with the GT boxes whose centres fall in
+    it (clipped) and their keypoints, in crop px."""
+    from posekit.learn.crops import box_to_crop, crop_affine, crop_image, to_crop
+
+    out = ValSet([], [], [], [], source=f"{size} px crops (fill {fill:g}) around the GT boxes of {val.source}")
+    for k, rgb in enumerate(val.images):
+        gt_kp = val.keypoints[k] if k < len(val.keypoints) else None
+        for box in val.boxes[k]:
+            affine = crop_affine(box, size, fill)
+            boxes = box_to_crop(val.boxes[k], affine)
+            centre = 0.5 * (boxes[:, :2] + boxes[:, 2:])
+            inside = np.all((centre >= 0) & (centre <= size), axis=1)
+            out.images.append(crop_image(rgb, affine, size))
+            out.boxes.append(np.clip(boxes[inside], 0.0, float(size)))
+            out.labels.append(val.labels[k][inside])
+            out.keypoints.append(None if gt_kp is None else to_crop(gt_kp[inside], affine))
+    return out
+
+
 def _rendered_as(root: Path, **settings: Any) -> bool:
     """Whether ``root`` holds a rendered set whose synth_info.json records these settings."""
     try:
@@ -153,7 +175,10 @@ def evaluate(
                                      val.boxes[k], val.labels[k].tolist(), 0.5)  # fmt: skip
             ok = match >= 0
             if ok.any():
-                diff = det.keypoints[sure][ok][..., :2] - gt_kp[match[ok]]
+                pred = det.keypoints[sure][ok]
+                if getattr(model, "keypoint_mirror", None) is not None:  # labelled modulo a mirror
+                    pred = relabel_by_winding(pred, model.keypoint_mirror)
+                diff = pred[..., :2] - gt_kp[match[ok]]
                 errors.append(np.linalg.norm(diff, axis=-1).ravel())
     model.train(was_training)
     res = evaluate_detections(images, iou_thresholds=(0.5,))

@@ -34,3 +34,25 @@ def test_angle_conventions_agree(yaw: float) -> None:
     b = image_angle_of_axis(cam_from_obj, np.array([1.0, 0.0, 0.0]), np.zeros(3), INTR)
     assert a == pytest.approx(np.deg2rad(yaw), abs=1e-9)
     assert b == pytest.approx(a, abs=1e-9)
+
+
+def test_the_brake_plates_keypoints_are_mirror_symmetric_and_wind_one_way_face_up() -> None:
+    from posekit.datasets.objects import brake_plate
+    from posekit.geometry.keypoints import CAM_FROM_LOOKING_DOWN, keypoint_mirror, relabel_by_winding, signed_area
+
+    plate = brake_plate(1)
+    kps = np.asarray(plate.annotations["keypoints"]).reshape(-1, 3)
+    mirror = keypoint_mirror(kps, plate.annotations["up_axis"])
+    assert mirror is not None and mirror.permutation == (1, 0, 3, 2, 4) and mirror.polygon == (0, 1, 2, 3)
+    intr = CameraIntrinsics(fx=900.0, fy=900.0, cx=639.5, cy=359.5, width=1280, height=720)
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # any yaw, tilts up to 50°: the top face looks at the camera
+        tilt = rng.uniform(-50, 50, 2)
+        rot = CAM_FROM_LOOKING_DOWN @ from_euler_xyz_deg([tilt[0], tilt[1], rng.uniform(-180, 180)])
+        uv = project_model_keypoints(plate, make_transform(rot, [0.02, -0.01, 0.75]), intr)
+        assert np.sign(signed_area(uv[:4])) == mirror.image_sign
+        np.testing.assert_allclose(relabel_by_winding(uv, mirror), uv)  # right as labelled
+        np.testing.assert_allclose(relabel_by_winding(uv[list(mirror.permutation)], mirror), uv)  # mirrored: undone
+    lopsided = kps.copy()
+    lopsided[0, 0] -= 0.02  # one corner moved: no mirror maps the layout onto itself
+    assert keypoint_mirror(lopsided) is None

@@ -14,6 +14,7 @@ frame (pixel centres at integers).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -264,6 +265,8 @@ def _plan_targets(
     size: tuple[int, int],
 ) -> list[_Layer]:  # fmt: skip
     """Step 1 (+ 3): the target objects, each class equally likely, in paste order."""
+    if config.crop_fill is not None:
+        return _crop_target(rng, rng_t, shots, config, size)
     lo, hi = config.objects_per_image
     targets: list[_Layer] = []
     for _ in range(int(rng.integers(lo, hi + 1))):
@@ -273,6 +276,42 @@ def _plan_targets(
         if _add(layer, rng, targets, config, size):
             targets.append(layer)
     return targets
+
+
+def _crop_target(
+    rng: np.random.Generator, rng_t: np.random.Generator, shots: Sequence[Sequence[Shot]], config: CutPasteConfig,
+    size: tuple[int, int],
+) -> list[_Layer]:  # fmt: skip
+    """Crop mode: one target whose box's longest side is a random ``crop_fill`` share of the image
+    side, centred up to ``crop_jitter``, as the second keypoint pass sees a detection."""
+    cls = int(rng.integers(len(shots)))
+    shot = shots[cls][int(rng.integers(len(shots[cls])))]
+    side = float(min(size))
+    trial = _layer(shot, side, copy.deepcopy(rng_t), config, cls=cls)  # the same draws as the final paste
+    ys, xs = np.nonzero(trial.mask)
+    if not len(xs):
+        return []
+    longest = max(int(xs.max() - xs.min()) + 1, int(ys.max() - ys.min()) + 1)
+    want = rng.uniform(*config.crop_fill) * side
+    layer = _layer(shot, side * want / longest, rng_t, config, cls=cls)
+    ys, xs = np.nonzero(layer.mask)
+    if not len(xs):
+        return []
+    centre = 0.5 * np.array([xs.min() + xs.max() + 1, ys.min() + ys.max() + 1], dtype=np.float64)
+    goal = 0.5 * np.array(size, dtype=np.float64) + rng.uniform(-1.0, 1.0, 2) * config.crop_jitter * side
+    layer.x0, layer.y0 = (int(v) for v in np.rint(goal - centre))
+    return [layer] if layer.window(size) is not None else []
+
+
+def _resample(image: np.ndarray, rng: np.random.Generator, config: CutPasteConfig) -> np.ndarray:
+    """Crop mode: shrink by a random ``crop_resample`` factor and enlarge back, the softness of a
+    crop enlarged from a frame."""
+    factor = rng.uniform(*config.crop_resample)
+    if factor <= 1.0 + 1e-3:
+        return image
+    h, w = image.shape[:2]
+    small = cv2.resize(image, (max(1, round(w / factor)), max(1, round(h / factor))), interpolation=cv2.INTER_AREA)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 def _plan_distractors(
@@ -496,6 +535,8 @@ def compose(
     for layer in [*before, *targets, *after, *occluders]:
         _paste(image, layer, size)
     boxes, classes, keypoints, areas = _labels(targets, config, size, n_keypoints)
+    if config.crop_fill is not None:
+        image = _resample(image, rngs["blur"], config)
     return Composite(
         _finish(image, rngs["domain"], rngs["blur"], config, noise_field), boxes, classes, keypoints, areas
     )

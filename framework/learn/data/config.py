@@ -29,7 +29,14 @@ def _known_textures(value: tuple[str, ...]) -> tuple[str, ...]:
     return value
 
 
+def _fractions(value: tuple[float, float]) -> tuple[float, float]:
+    if not 0.0 < value[0] <= value[1] <= 1.0:
+        raise ValueError(f"expected 0 < low <= high <= 1, got {value}")
+    return value
+
+
 Range = Annotated[tuple[float, float], AfterValidator(_ordered)]
+Fractions = Annotated[tuple[float, float], AfterValidator(_fractions)]
 IntRange = Annotated[tuple[int, int], AfterValidator(_ordered)]
 
 
@@ -127,6 +134,15 @@ class CutPasteConfig(_Section):
     background_dir: Path | None = Field(None, description="a folder of background images (any, e.g. ImageNet)")
     photos_dir: Path | None = Field(None, description="photos on a plain background: DIR/<class name or id>/*.jpg")
     final_blur_sigma_px: Range = Field((0.3, 0.8), description="σ of the final Gaussian blur, px (§III-A: none given)")
+    crop_fill: Fractions | None = Field(
+        None, description="crop mode: one centred target, box's longest side this share of the image side; posekit"
+    )
+    crop_jitter: float = Field(
+        0.05, ge=0.0, le=0.5, description="crop mode: target centre offset ±, share of the image side; posekit"
+    )
+    crop_resample: Range = Field(
+        (1.0, 2.0), description="crop mode: down- then up-sampling factor, as a crop upsampled from a frame; posekit"
+    )
     shots: ShotConfig = Field(default_factory=ShotConfig, description="step 1: the object shots")
     transform: TransformConfig = Field(default_factory=TransformConfig, description="step 3's ranges")
     distractor: DistractorConfig = Field(default_factory=DistractorConfig, description="step 4's ranges")
