@@ -91,7 +91,7 @@ methods:
     entry: posekit.plugins.detectors.onnx_keypoints:OnnxKeypointDetector
     paper: "002"
     requires: [rgb]
-    summary: YOLOv8-pose model exported to ONNX (Ultralytics layout) through onnxruntime - letterbox, decode, NMS, boxes and keypoints.
+    summary: YOLOv8-pose model exported to ONNX (Ultralytics layout) through onnxruntime - letterbox, decode, NMS, boxes and keypoints; optional second pass on full-resolution crops.
 
   - name: detectors.template_match
     stage: detector

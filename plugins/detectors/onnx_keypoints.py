@@ -7,24 +7,29 @@ YOLOv8-pose layout plug in: input
 the box (cx, cy, w, h), nc class scores and (x, y, visibility) of K keypoints, in letterboxed px.
 Decoding (:mod:`posekit.learn.runtime`): best class per anchor, score threshold, per-class NMS,
 then back to image px, keypoints as pixel centres (those below ``min_keypoint_visibility`` become
-NaN). A missing or malformed model, or an output of another layout, raises :class:`ConfigError`
-naming the path. Details: docs/methods/002.md,
+NaN). With ``refine_model_path`` a second pass (:func:`posekit.learn.crops.refine_keypoints`) runs a
+crop model (``posekit train keypoints --crop``; shipped: ``models/brake-plates/keypoints-crop``) on
+the full-resolution square around each box and takes its keypoints. A missing or malformed model,
+or an output of another layout, raises :class:`ConfigError` naming the path. Details: docs/methods/002.md,
 ``detectors.onnx_keypoints``.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from posekit.errors import ConfigError, InputError
+from posekit.learn.crops import refine_keypoints
 from posekit.learn.runtime import (
     ModelInfo,
     decode_output,
     letterbox,
+    load_yolo,
     onnx_metadata,
     resolve_model,
     to_blob,
@@ -64,13 +69,33 @@ class OnnxKeypointDetector(Detector):
         min_keypoint_visibility: float = Field(
             0.0, ge=0, le=1, description="keypoints less visible than this are NaN (0: keep all, as paper 002)"
         )
+        refine_model_path: str | None = Field(
+            None,
+            description="second pass: a crop keypoint model run around each box (models/brake-plates/keypoints-crop)",
+        )
+        refine_conf_threshold: float = Field(
+            0.1, ge=0, lt=1, description="least score of the second pass's detection in a crop; else the first pass's"
+        )
+        refine_rotations: int = Field(
+            4, description="second pass: quarter-turn views of each crop (1, 2 or 4), keypoints their median"
+        )
+
+        @field_validator("refine_rotations")
+        @classmethod
+        def _rotations(cls, value: int) -> int:
+            if value not in (1, 2, 4):
+                raise ValueError(f"expected 1, 2 or 4, got {value}")
+            return value
 
     requires = frozenset({"rgb"})
 
     def __init__(self, params: Any = None, *, seed: int = 0) -> None:
         super().__init__(params, seed=seed)
         self._session: Any = None
+        self._refiner: Any = None
         self._check_model_path()  # fail when the pipeline is built (posekit validate), not at the first frame
+        if self.params.refine_model_path is not None:
+            self._refiner = self._load_refiner()
 
     def _check_model_path(self) -> tuple[Path, ModelInfo | None]:
         """(ONNX file, its model.json or None) of ``model_path`` (a folder, a file or a shipped model)."""
@@ -88,9 +113,22 @@ class OnnxKeypointDetector(Detector):
         except ConfigError as err:
             raise ConfigError(err.message, node=node, field="params.model_path") from err
 
+    def _load_refiner(self) -> Any:
+        """The second pass's crop model (:func:`posekit.learn.runtime.load_yolo`), checked to be one."""
+        p = self.params
+        node, field = type(self).__name__, "params.refine_model_path"
+        try:
+            refiner = load_yolo(p.refine_model_path)
+        except ConfigError as err:
+            raise ConfigError(err.message, node=node, field=field) from err
+        if refiner.info is None or refiner.info.crop_fill is None or not refiner.num_keypoints:
+            raise ConfigError(f"{refiner.path}: not a crop keypoint model (posekit train keypoints --crop writes one: "
+                              "its model.json has crop.fill)", node=node, field=field)  # fmt: skip
+        return refiner
+
     def __getstate__(self) -> dict[str, Any]:
-        """Picklable (for process executors): the onnxruntime session is re-created where it is used."""
-        return {**self.__dict__, "_session": None}
+        """Picklable (for process executors): the onnxruntime sessions are re-created where they are used."""
+        return {**self.__dict__, "_session": None, "_refiner": None}
 
     # -- model -------------------------------------------------------------------------------
 
@@ -175,6 +213,9 @@ class OnnxKeypointDetector(Detector):
         height, width = frame.shape
         found = unletterbox(found, r, offset, (width, height))  # keypoints are pixel centres: the exact inverse
         assert found.keypoints is not None
+        refined = np.zeros(len(found), dtype=bool)
+        if p.refine_model_path is not None and len(found):
+            found, refined = self._refine(frame, found, int(k))
         out = []
         for i in range(len(found)):
             cls = int(found.classes[i])
@@ -189,10 +230,32 @@ class OnnxKeypointDetector(Detector):
                     score=float(found.scores[i]),
                     bbox_xyxy=found.boxes_xyxy[i].astype(np.float64),
                     keypoints=keypoints,
-                    extra={"class_index": cls, "keypoint_visibility": visibility.round(4).tolist()},
+                    extra={
+                        "class_index": cls,
+                        "keypoint_visibility": visibility.round(4).tolist(),
+                        "refined": bool(refined[i]),
+                    },
                 )
             )
         return out
+
+    def _refine(self, frame: Frame, found: Any, num_kpts: int) -> tuple[Any, np.ndarray]:
+        """``found`` with the second pass's keypoints where a crop detection qualifies; which did."""
+        if self._refiner is None:
+            self._refiner = self._load_refiner()
+        if self._refiner.num_keypoints != num_kpts:
+            raise ConfigError(
+                f"{self._refiner.path}: the crop model has {self._refiner.num_keypoints} keypoints, the "
+                f"first pass {num_kpts}",
+                node=type(self).__name__,
+                field="params.refine_model_path",
+            )
+        assert frame.rgb is not None
+        p = self.params
+        kps, ok = refine_keypoints(self._refiner, frame.rgb, found.boxes_xyxy, conf_threshold=p.refine_conf_threshold,
+                                   rotations=p.refine_rotations)  # fmt: skip
+        merged = np.where(ok[:, None, None], kps, found.keypoints).astype(np.float32)
+        return replace(found, keypoints=merged), ok
 
     @staticmethod
     def contract_scene() -> Any:
