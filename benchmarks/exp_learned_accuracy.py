@@ -23,12 +23,15 @@ at least 10 % visible, and the models' annotated keypoints projected with the GT
   between the predicted and the GT projected keypoint (pixel centres at integers in both). Reported:
   the recall of the plates (matched / GT), the median, mean and 90th percentile over all keypoints
   of the matched plates, and the median of each keypoint. Target: median ≤ 1.5 px at 1280×720
-  (figures on frames of another width are also given scaled to a 1280 px width).
+  (figures on frames of another width are also given scaled to a 1280 px width). Both after the
+  first pass alone and after the second (``models/brake-plates/keypoints-crop`` on full-resolution
+  crops around the first pass's boxes, ``--rotations`` quarter-turn views each, as the
+  ``paper002_yolo_pnp_*`` pipelines run it); the verdict is the second's.
 
-Options: ``--model-detector`` / ``--model-keypoints`` (a model folder: ``model.onnx`` +
-``model.json``), ``--skip-detector`` / ``--skip-keypoints``, ``--threads`` (ONNX Runtime intra-op
-threads), ``--data DIR`` (keep the rendered scenes there and reuse them; default: a temporary
-folder), ``--results DIR``.
+Options: ``--model-detector`` / ``--model-keypoints`` / ``--model-crop`` (a model folder:
+``model.onnx`` + ``model.json``), ``--first-pass-only``, ``--skip-detector`` /
+``--skip-keypoints``, ``--threads`` (ONNX Runtime intra-op threads), ``--data DIR`` (keep the
+rendered scenes there and reuse them; default: a temporary folder), ``--results DIR``.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +52,7 @@ import numpy as np
 from posekit.datasets.objects import get_object
 from posekit.datasets.synth import generate
 from posekit.errors import PosekitError
+from posekit.learn.crops import refine_keypoints
 from posekit.learn.runtime import Decoded, YoloSession, load_yolo
 from posekit.learn.validate import ValSet, scenario_valset
 from posekit.metrics.detection import DetectionImage, box_iou, evaluate_detections
@@ -57,6 +62,7 @@ RESULTS = ROOT / "benchmarks" / "results"
 DETECTOR_SCENARIO, KEYPOINT_SCENARIO = "retail-fallen", "brake-plates"
 DETECTOR_MODEL = ROOT / "models" / DETECTOR_SCENARIO / "detector"
 KEYPOINT_MODEL = ROOT / "models" / KEYPOINT_SCENARIO / "keypoints"
+CROP_MODEL = ROOT / "models" / KEYPOINT_SCENARIO / "keypoints-crop"
 #: the image size (W, H) the keypoint target is stated at
 KEYPOINT_SIZE = (1280, 720)
 #: the issue's targets
@@ -253,20 +259,55 @@ def keypoint_scores(model: YoloSession, matched: np.ndarray, errors_px: np.ndarr
     return out
 
 
-def run_keypoints(args: argparse.Namespace, data: Path, bar: Any) -> tuple[dict[str, Any], np.ndarray]:
-    """The keypoint model's errors on the brake-plates test frames; also the finite errors (px at 1280 width)."""
+def refine_all(
+    crop: YoloSession, val: ValSet, preds: Sequence[Decoded], conf: float, rotations: int, bar: Any
+) -> tuple[list[Decoded], float]:
+    """``preds`` with the second pass's keypoints on the detections above ``conf`` (where a crop
+    detection qualifies), and the median time of the second pass per image (s)."""
+    out, times = [], []
+    task = bar.add_task("second pass (crops)", total=len(preds))
+    for rgb, det in zip(val.images, preds, strict=True):
+        sure = det.scores >= conf
+        t0 = time.perf_counter()
+        kps, ok = refine_keypoints(crop, rgb, det.boxes_xyxy[sure], rotations=rotations)
+        times.append(time.perf_counter() - t0)
+        assert det.keypoints is not None
+        merged = det.keypoints.copy()
+        merged[np.flatnonzero(sure)[ok]] = kps[ok]
+        out.append(replace(det, keypoints=merged))
+        bar.advance(task)
+    bar.remove_task(task)
+    return out, float(np.median(times)) if times else 0.0
+
+
+def run_keypoints(args: argparse.Namespace, data: Path, bar: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The keypoint models' errors on the brake-plates test frames, after the first pass and after the
+    second (crop) pass; also the finite errors (px at 1280 width) of each."""
     model = load_model(args.model_keypoints, "keypoints", args.threads)
     val = render_test_set(KEYPOINT_SCENARIO, data / _folder(KEYPOINT_SCENARIO, args), model, args, KEYPOINT_SIZE, bar)
     preds, seconds = predict_all(model, val, min(args.ap_conf, args.conf), bar, "keypoint inference")
     size = _image_size(val)
-    matched, errors = keypoint_errors(model, val, preds, args.conf)
+    width = size[0] if size else KEYPOINT_SIZE[0]
     out = {"model": str(args.model_keypoints), "test_set": val.source, "images": len(val), "image_size": size,
            "median_inference_ms": 1e3 * seconds, "conf": args.conf}  # fmt: skip
-    out |= keypoint_scores(model, matched, errors, size[0] if size else KEYPOINT_SIZE[0])
-    boxes = box_scores(model, val, preds, args.conf)
-    out["box_map50"] = boxes["map50"]
-    flat = errors[matched].ravel() * out["scale_to_1280x720"]
-    return out, flat[np.isfinite(flat)]
+    passes = {"first pass": preds}
+    if args.model_crop is not None:
+        crop = load_model(args.model_crop, "keypoints", args.threads)
+        if crop.info is None or crop.info.crop_fill is None:
+            sys.exit(f"{args.model_crop}: not a crop keypoint model (posekit train keypoints --crop)")
+        passes["two passes"], crop_seconds = refine_all(crop, val, preds, args.conf, args.rotations, bar)
+        out["rotations"] = args.rotations
+        out["model_crop"], out["median_crop_ms"] = str(args.model_crop), 1e3 * crop_seconds
+    errors_px: dict[str, np.ndarray] = {}
+    out["passes"] = {}
+    for name, found in passes.items():
+        matched, errors = keypoint_errors(model, val, found, args.conf)
+        out["passes"][name] = keypoint_scores(model, matched, errors, width)
+        flat = errors[matched].ravel() * out["passes"][name]["scale_to_1280x720"]
+        errors_px[name] = flat[np.isfinite(flat)]
+    out |= out["passes"][list(passes)[-1]]  # the verdict is the pipelines' (the last pass)
+    out["box_map50"] = box_scores(model, val, preds, args.conf)["map50"]
+    return out, errors_px
 
 
 def _folder(scenario: str, args: argparse.Namespace) -> str:
@@ -279,22 +320,23 @@ def _image_size(val: ValSet) -> list[int] | None:
     return [int(val.images[0].shape[1]), int(val.images[0].shape[0])] if len(val) else None
 
 
-def plot_cdf(errors_px: np.ndarray, path: Path) -> Path | None:
-    """The empirical CDF of ``errors_px: (N,)`` with the target marked, as PNG (None without errors)."""
-    if not len(errors_px):
+def plot_cdf(errors_px: dict[str, np.ndarray], path: Path) -> Path | None:
+    """The empirical CDF of each pass's ``errors_px: (N,)`` with the target marked, as PNG (None without errors)."""
+    if not any(len(e) for e in errors_px.values()):
         return None
     import matplotlib
 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
 
-    e = np.sort(errors_px)
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.step(e, np.arange(1, len(e) + 1) / len(e), where="post")
+    for name, errors in errors_px.items():
+        e = np.sort(errors)
+        ax.step(e, np.arange(1, len(e) + 1) / max(1, len(e)), where="post", label=f"{name} ({len(e)} keypoints)")
     ax.axvline(TARGETS["kpt_median_px_max"], color="tab:red", ls="--", label="target median 1.5 px")
     ax.axhline(0.5, color="grey", lw=0.5)
     ax.set(xlabel="keypoint error (px at 1280×720)", ylabel="fraction of keypoints", ylim=(0, 1))
-    ax.set(xlim=(0, max(5.0, float(np.percentile(e, 98)))), title=f"{KEYPOINT_SCENARIO}: {len(e)} keypoints")
+    ax.set(xlim=(0, 20.0), title=f"{KEYPOINT_SCENARIO}: keypoint errors")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -332,27 +374,35 @@ def markdown_detector(det: dict[str, Any]) -> list[str]:
 
 
 def markdown_keypoints(kp: dict[str, Any]) -> list[str]:
-    err, scaled = kp["error_px"], kp.get("error_px_at_1280x720")
+    passes = kp["passes"]
+    second = ""
+    if "model_crop" in kp:
+        second = (f" Second pass: `{kp['model_crop']}`, {kp['rotations']} rotation(s) per crop, median "
+                  f"{kp['median_crop_ms']:.1f} ms per image.")  # fmt: skip
     lines = [
         "## Keypoints", "",
-        f"`{kp['model']}` on {kp['test_set']}, {kp['images']} images of {_size(kp['image_size'])}; "
-        f"median inference {kp['median_inference_ms']:.1f} ms per image; box mAP@0.5 {_num(kp['box_map50'])}.", "",
+        f"First pass: `{kp['model']}` on {kp['test_set']}, {kp['images']} images of {_size(kp['image_size'])}; "
+        f"median inference {kp['median_inference_ms']:.1f} ms per image; box mAP@0.5 {_num(kp['box_map50'])}.{second}",
+        "",
         f"Plates matched (a detection of score ≥ {kp['conf']:g} with box IoU ≥ {MATCH_IOU}): "
         f"{kp['matched']} / {kp['gt_instances']} (recall {_num(kp['recall'])}).", "",
-        "| keypoint error (px) | median | mean | 90th pct. | keypoints |", "|---|---|---|---|---|",
-        f"| at {_size(kp['image_size'])} | {_num(err['median'], '.2f')} | {_num(err['mean'], '.2f')} | "
-        f"{_num(err['p90'], '.2f')} | {err['n']} |",
+        "| keypoint error (px at 1280×720) | median | mean | 90th pct. | keypoints |", "|---|---|---|---|---|",
     ]  # fmt: skip
-    if scaled is not None:
-        lines.append(f"| scaled to 1280 px width (×{kp['scale_to_1280x720']:.3f}) | {_num(scaled['median'], '.2f')} | "
-                     f"{_num(scaled['mean'], '.2f')} | {_num(scaled['p90'], '.2f')} | {scaled['n']} |")  # fmt: skip
-    median = (scaled or err)["median"]
+    for name, p in passes.items():
+        e = p.get("error_px_at_1280x720") or p["error_px"]
+        lines.append(f"| {name} | {_num(e['median'], '.2f')} | {_num(e['mean'], '.2f')} | {_num(e['p90'], '.2f')} | "
+                     f"{e['n']} |")  # fmt: skip
+    median = (kp.get("error_px_at_1280x720") or kp["error_px"])["median"]
     lines += [
-        "", f"Target: median ≤ {TARGETS['kpt_median_px_max']} px at 1280×720: {_num(median, '.2f')} px, "
-        f"{_verdict(kp['pass'])}.", "",
-        "| keypoint | median error (px) |", "|---|---|",
+        "", f"Target: median ≤ {TARGETS['kpt_median_px_max']} px at 1280×720 ({list(passes)[-1]}): "
+        f"{_num(median, '.2f')} px, {_verdict(kp['pass'])}.", "",
+        "| keypoint | " + " | ".join(f"median, {n} (px)" for n in passes) + " |",
+        "|---|" + "---|" * len(passes),
     ]  # fmt: skip
-    lines += [f"| {name} | {_num(m, '.2f')} |" for name, m in kp["per_keypoint_median_px"].items()]
+    names = list(next(iter(passes.values()))["per_keypoint_median_px"])
+    for name in names:
+        cells = " | ".join(_num(p["per_keypoint_median_px"][name], ".2f") for p in passes.values())
+        lines.append(f"| {name} | {cells} |")
     return [*lines, ""]
 
 
@@ -388,6 +438,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model-detector", type=Path, default=DETECTOR_MODEL, help="detector model folder")
     parser.add_argument("--model-keypoints", type=Path, default=KEYPOINT_MODEL, help="keypoint model folder")
+    parser.add_argument("--model-crop", type=Path, default=CROP_MODEL,
+                        help="second-pass crop keypoint model folder (default: the shipped one)")  # fmt: skip
+    parser.add_argument("--first-pass-only", action="store_true", help="do not run the second (crop) pass")
+    parser.add_argument("--rotations", type=int, default=4, choices=(1, 2, 4),
+                        help="quarter-turn views per crop, second pass (default 4, as the pipelines)")  # fmt: skip
     parser.add_argument("--scenes", type=int, default=10, help="rendered scenes per scenario (default 10)")
     parser.add_argument("--frames", type=int, default=8, help="frames per scene (default 8)")
     parser.add_argument("--seed", type=int, default=700_000, help="seed of the test scenes (default 700000)")
@@ -403,6 +458,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         parser.error(f"--scenes and --frames must be ≥ 1, got {args.scenes} and {args.frames}")
     if args.skip_detector and args.skip_keypoints:
         parser.error("--skip-detector and --skip-keypoints together leave nothing to measure")
+    if args.first_pass_only:
+        args.model_crop = None
     return args
 
 
@@ -412,7 +469,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     command = "python benchmarks/exp_learned_accuracy.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     result: dict[str, Any] = {"command": command.strip(), "targets": TARGETS, "seed": args.seed,
                               "scenes": args.scenes, "frames": args.frames}  # fmt: skip
-    errors_px = np.zeros(0)
+    errors_px: dict[str, np.ndarray] = {}
     with tempfile.TemporaryDirectory(prefix="learned_accuracy_") as tmp, progress_bar() as bar:
         data = args.data or Path(tmp)
         if not args.skip_detector:

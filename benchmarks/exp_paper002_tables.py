@@ -20,8 +20,10 @@ The pipelines are ``pipelines/paper002_*.yaml``: the analytic one with the templ
 nine PnP ones with the training-free contour keypoints (the paper uses a YOLOv8-pose model; none
 can be downloaded here), and, with ``--gt``, the ``_gt`` twins (the oracle detector: GT boxes,
 r_z and GT keypoints with 0.5 px noise), which isolate the estimators; with ``--yolo``, the
-``paper002_yolo_pnp_*`` pipelines: the paper's hybrid system with the shipped keypoint model
-(``models/brake-plates/keypoints``).
+``paper002_yolo_pnp_*`` pipelines: the paper's hybrid system with the shipped keypoint models
+(``models/brake-plates/keypoints`` and its second pass, ``models/brake-plates/keypoints-crop``).
+A last table picks, per pose, the best repeat of each family's eight variants, as the paper
+reports its hybrid. ``--report-only`` rewrites the tables from the stored JSON.
 """
 
 from __future__ import annotations
@@ -114,6 +116,34 @@ def summarise(raw: dict) -> dict:
     return out
 
 
+#: the pipeline families whose best repeat is reported as paper 002 reports its hybrid (Table 5)
+FAMILIES = {
+    "YOLO + PnP (paper002_yolo_pnp_*)": "paper002_yolo_pnp_",
+    "contour keypoints + PnP (paper002_pnp_*)": "paper002_pnp_",
+    "oracle keypoints + PnP (paper002_pnp_*_gt)": "paper002_pnp_",
+}
+PAPER_SOLVERS = [f"{s}{r}" for s in SOLVERS for r in ("", "_ransac")]  # the paper's eight variants
+
+
+def best_of_family(raw: dict) -> dict:
+    """Per family and pose, the paper's selection (§ 6: "the most representative and accurate result
+    from these repeated runs was selected"): of its eight variants' rows, the one whose largest
+    position error is least."""
+    out: dict = {}
+    for family, prefix in FAMILIES.items():
+        suffix = "_gt" if "oracle" in family else ""
+        names = [f"{prefix}{v}{suffix}" for v in PAPER_SOLVERS if f"{prefix}{v}{suffix}" in raw["rows"]]
+        if not names:
+            continue
+        out[family] = {}
+        for pose in POSES:
+            got = [(n, r) for n in names for r in raw["rows"][n] if r["pose"] == pose and "dx_mm" in r]
+            if got:
+                name, row = min(got, key=lambda nr: max(nr[1][a] for a in AXES[:3]))
+                out[family][pose] = {"pipeline": name, **{a: row[a] for a in AXES}}
+    return out
+
+
 def _fmt(cell: dict | None, key: str) -> str:
     return "–" if cell is None or cell[key] is None else f"{cell[key]['median']:.2f} / {cell[key]['max']:.2f}"
 
@@ -139,6 +169,18 @@ def markdown(raw: dict, summary: dict) -> str:
     lines.append("|---|---|---|")
     for name, rate in summary["placement"].items():
         lines.append(f"| {name} | {rate:.0%} | {summary['misses'][name]} |")
+    best = best_of_family(raw)
+    if best:
+        lines += ["", "## Selected as the paper selects (Table 5)", "",
+                  "Paper 002 reports, per scenario, the most accurate of its eight YOLO + PnP variants' repeated "
+                  "runs. Here: per pose, the row of a family's eight variants (four solvers, with and without "
+                  "RANSAC) whose largest position error is least. Paper: hybrid 2–7 mm, 1.2–3.4°.", "",
+                  "| family | pose | pipeline | " + " | ".join(AXES) + " |",
+                  "|---" * (len(AXES) + 3) + "|"]  # fmt: skip
+        for family, poses in best.items():
+            for pose, row in poses.items():
+                cells = " | ".join(f"{row[a]:.2f}" for a in AXES)
+                lines.append(f"| {family} | {pose.replace('_', ' ')} | {row['pipeline']} | {cells} |")
     lines += ["", "## Table 7: median time per stage (ms)", "", "| pipeline | stages |", "|---|---|"]
     for name, stages in summary["time_ms"].items():
         lines.append(f"| {name} | " + ", ".join(f"{n} {ms:.2f}" for n, ms in stages.items()) + " |")
@@ -153,10 +195,15 @@ def main() -> None:
     parser.add_argument("--gt", action="store_true", help="also run the _gt twins (oracle keypoints and r_z)")
     parser.add_argument("--yolo", action="store_true", help="also run paper002_yolo_pnp_* (the shipped model)")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--report-only", action="store_true", help="rewrite the tables from OUT's stored JSON")
     args = parser.parse_args()
     repeats = 3 if args.quick else args.repeats
-    with tempfile.TemporaryDirectory() as tmp:
-        raw = run(repeats, args.seed, args.gt, Path(tmp), args.yolo)
+    if args.report_only:
+        raw = json.loads((args.out / "paper002_tables.json").read_text())
+        raw.pop("summary", None)
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            raw = run(repeats, args.seed, args.gt, Path(tmp), args.yolo)
     summary = summarise(raw)
     args.out.mkdir(parents=True, exist_ok=True)
     text = markdown(raw, summary)

@@ -77,7 +77,10 @@ class OnnxKeypointDetector(Detector):
             0.1, ge=0, lt=1, description="least score of the second pass's detection in a crop; else the first pass's"
         )
         refine_rotations: int = Field(
-            4, description="second pass: quarter-turn views of each crop (1, 2 or 4), keypoints their median"
+            4,
+            ge=1,
+            le=4,
+            description="second pass: quarter-turn views of each crop (1, 2 or 4), keypoints their median",
         )
 
         @field_validator("refine_rotations")
