@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _paper000_common import jsonable
 
 from posekit.datasets.objects import get_object
 from posekit.datasets.synth import generate
@@ -423,17 +424,6 @@ def markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _json_ready(x: Any) -> Any:
-    """``x`` with NaN as None and numpy scalars as Python numbers (strict JSON)."""
-    if isinstance(x, dict):
-        return {str(k): _json_ready(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_ready(v) for v in x]
-    if isinstance(x, np.generic):
-        x = x.item()
-    return None if isinstance(x, float) and not np.isfinite(x) else x
-
-
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model-detector", type=Path, default=DETECTOR_MODEL, help="detector model folder")
@@ -483,7 +473,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         result["keypoints"]["cdf_png"] = None if png is None else png.name
     text = markdown(result)
     (args.results / "learned_accuracy.md").write_text(text)
-    payload = json.dumps(_json_ready(result), indent=1, ensure_ascii=False, allow_nan=False)
+    payload = json.dumps(jsonable(result), indent=1, ensure_ascii=False, allow_nan=False)
     (args.results / "learned_accuracy.json").write_text(payload + "\n")
     print(text)
     print(f"wrote {args.results / 'learned_accuracy.md'} and learned_accuracy.json")

@@ -270,6 +270,7 @@ class Trainer:
         out_dir: where the checkpoint is written.
         val: the validation set (None: no validation).
         class_obj_ids: obj_id per class index (labels of the validation matches).
+        keypoint_mirror: the keypoints' mirror symmetry, for the heatmap head's loss and validation.
     """
 
     def __init__(
@@ -282,6 +283,7 @@ class Trainer:
         out_dir: str | os.PathLike[str],
         val: ValSet | None = None,
         class_obj_ids: Sequence[int] | None = None,
+        keypoint_mirror: KeypointMirror | None = None,
     ) -> None:
         self.cfg = config
         self.sampler, self.val = sampler, val
@@ -295,6 +297,7 @@ class Trainer:
         self.np_rng = np.random.default_rng(config.seed)  # the sample order within each epoch
         head = "heatmap" if config.crop_fill is not None else "anchor"  # the crop model sees one central object
         self.model = build_model(num_classes, config.size, num_keypoints, seed=config.seed, keypoint_head=head)
+        self.model.keypoint_mirror = keypoint_mirror  # the EMA copy below carries it
         self.model.reset_head_bias(config.imgsz)
         self.loss = YoloLoss(self.model, config.loss)
         self.opt = torch.optim.AdamW(_param_groups(self.model, config.weight_decay), lr=config.lr, betas=(0.937, 0.999))
@@ -601,17 +604,10 @@ def run_training(
                                     crop_fill=config.crop_fill)  # fmt: skip
             bar.remove_task(shots)
         if val is None:
-            val = _validation_set(source.models, scenario, table, sampler, out, config.seed, val_frames, bar)
-            if (
-                config.crop_fill is not None
-                and scenario is not None
-                and _same_objects(source.models, scenario, table.obj_ids)
-            ):
-                val = crop_valset(val, config.imgsz, crop_fill_mid(config.crop_fill))
+            val = _validation_set(source.models, scenario, table, sampler, out, config, val_frames, bar)
+        mirror = table_mirror(source.models, table) if config.crop_fill is not None else None  # the heatmap head's
         trainer = Trainer(config, num_classes=len(table.obj_ids), num_keypoints=table.num_keypoints, sampler=sampler,
-                          out_dir=out, val=val, class_obj_ids=table.obj_ids)  # fmt: skip
-        mirror = table_mirror(source.models, table) if trainer.model.heatmap else None
-        trainer.model.keypoint_mirror = trainer.ema.module.keypoint_mirror = mirror  # the loss; validation
+                          out_dir=out, val=val, class_obj_ids=table.obj_ids, keypoint_mirror=mirror)  # fmt: skip
         task = bar.add_task("epoch", total=config.epochs * steps, info="")
 
         def step(i: int, parts: dict[str, float]) -> None:
@@ -666,19 +662,22 @@ def _validation_set(
     table: ClassTable,
     sampler: Any,
     out: Path,
-    seed: int,
+    config: TrainConfig,
     val_frames: tuple[int, int],
     bar: Any,
 ) -> ValSet:
-    """Rendered scenes of the scenario when the classes are its objects, else held-out generated images."""
+    """Rendered scenes of the scenario when the classes are its objects (in crop mode, the crops
+    around their boxes), else held-out generated images (crops already in crop mode)."""
     if scenario is None or not _same_objects(models, scenario, table.obj_ids):
         return sampler_valset(sampler, range(_HELD_OUT, _HELD_OUT + 16), table.obj_ids)
     scenes, frames = val_frames
     task = bar.add_task("rendering the validation scenes", total=scenes * frames, info="")
     val = scenario_valset(scenario, out / "val", class_obj_ids=table.obj_ids, models=models, scenes=scenes,
-                          frames=frames, seed=_VAL_SEED + seed,
+                          frames=frames, seed=_VAL_SEED + config.seed,
                           progress=lambda done, total: bar.update(task, completed=done, total=total))  # fmt: skip
     bar.remove_task(task)
+    if config.crop_fill is not None:
+        val = crop_valset(val, config.imgsz, crop_fill_mid(config.crop_fill))
     return val
 
 

@@ -284,3 +284,15 @@ def test_second_pass_relabels_keypoints_by_their_winding(tmp_path) -> None:
         out, ok = refine_keypoints(load_yolo(path), rgb, box, rotations=1)
         assert ok.all()
         np.testing.assert_allclose(out[0, :, :2], from_crop(face_up, crop_affine(box[0], 128, 0.6)), atol=1e-3)
+
+
+def test_trainer_gives_the_mirror_to_the_model_and_its_ema(tmp_path) -> None:
+    pytest.importorskip("torch")
+    from posekit.geometry.keypoints import KeypointMirror
+    from posekit.learn.train import TrainConfig, Trainer
+
+    mirror = KeypointMirror((1, 0, 3, 2, 4), (0, 1, 2, 3), -1)
+    config = TrainConfig(kind="keypoints", imgsz=64, crop_fill=(0.5, 0.7), workers=0)
+    trainer = Trainer(config, num_classes=1, num_keypoints=5, sampler=None, out_dir=tmp_path, keypoint_mirror=mirror)
+    assert trainer.model.heatmap and trainer.model.keypoint_mirror is mirror
+    assert trainer.ema.module.keypoint_mirror == mirror  # validation relabels with the EMA weights
