@@ -12,125 +12,19 @@ docs/methods/002.md, ``detectors.contour_keypoints``.
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
 from typing import Any
 
 import cv2
 import numpy as np
 from pydantic import Field
 
-from posekit.errors import InputError
 from posekit.geometry.camera import pixel_rays
-from posekit.geometry.planes import fit_planes_ransac, principal_plane
+from posekit.geometry.planes import fit_planes_ransac
+from posekit.geometry.plate import PlateTemplate, apply_homographies, homography_jacobian, plate_template
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame, ObjectModel
 
 __all__ = ["ContourKeypointDetector", "PlateTemplate", "plate_template"]
-
-_RASTER_M = 2.5e-4  # model outline raster, metres per pixel
-_OUTLINE_STEP_M = 1e-3  # spacing of the outline samples scored against the contour
-
-
-@dataclass(frozen=True)
-class PlateTemplate:
-    """A model's flat face in its own 2-D frame (metres).
-
-    Attributes:
-        origin: (3,) a point of the keypoints' plane, object frame.
-        basis: (2, 3) in-plane unit axes e1, e2; e1 × e2 is the outward normal.
-        normal: (3,) outward unit normal of the face.
-        outline: (P, 2) outer outline samples, counter-clockwise seen from outside.
-        area_m2: area enclosed by the outline.
-        corner_index: (4,) indices of the corner keypoints, in counter-clockwise order.
-        corners_2d: (4, 2) their plane coordinates.
-        keypoints_2d: (K, 2) plane coordinates of all keypoints.
-    """
-
-    origin: np.ndarray
-    basis: np.ndarray
-    normal: np.ndarray
-    outline: np.ndarray
-    area_m2: float
-    corner_index: np.ndarray
-    corners_2d: np.ndarray
-    keypoints_2d: np.ndarray
-
-
-def _signed_area(poly: np.ndarray) -> np.ndarray:
-    """Shoelace signed area of polygons ``(..., N, 2)``: > 0 when counter-clockwise in a y-up frame."""
-    x, y = poly[..., 0], poly[..., 1]
-    return 0.5 * (x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y).sum(axis=-1)
-
-
-def plate_template(model: ObjectModel, *, planarity_tolerance_m: float = 1e-3) -> PlateTemplate:
-    """The face template of ``model`` from its keypoints and mesh (see the module docstring).
-
-    Raises:
-        InputError: no keypoints, non-coplanar keypoints, or not exactly four on the outline.
-    """
-    where = f"model {model.obj_id}"
-    if "keypoints" not in model.annotations:
-        raise InputError(f"{where}: annotations.keypoints: missing")
-    kps = np.asarray(model.annotations["keypoints"], dtype=np.float64).reshape(-1, 3)
-    if len(kps) < 4:
-        raise InputError(f"{where}: annotations.keypoints: need at least 4 (the face corners), got {len(kps)}")
-    origin, vt, rms = principal_plane(kps)
-    if rms > planarity_tolerance_m:
-        raise InputError(f"{where}: annotations.keypoints: not coplanar ({rms * 1e3:.3g} mm RMS off their plane)")
-    normal = vt[2]
-    if (model.vertices.mean(axis=0) - origin) @ normal > 0:  # the body lies behind the face
-        normal = -normal
-    e1 = np.array([1.0, 0.0, 0.0]) - normal * normal[0]
-    if np.linalg.norm(e1) < 1e-6:
-        e1 = np.array([0.0, 1.0, 0.0]) - normal * normal[1]
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(normal, e1)
-    basis = np.stack([e1, e2])
-    # silhouette of the mesh projected onto the plane, rasterised (y up -> row = -y)
-    verts_2d = (model.vertices - origin) @ basis.T
-    lo = verts_2d.min(axis=0) - 4 * _RASTER_M
-    size = np.ceil((verts_2d.max(axis=0) + 4 * _RASTER_M - lo) / _RASTER_M).astype(int)
-    raster = np.zeros((size[1], size[0]), np.uint8)
-    px = np.round((verts_2d - lo) / _RASTER_M * 16).astype(np.int32)  # 4 fractional bits
-    px[:, 1] = size[1] * 16 - 1 - px[:, 1]
-    cv2.fillPoly(raster, list(px[model.faces]), 255, lineType=cv2.LINE_8, shift=4)
-    contours, _ = cv2.findContours(raster, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    ring = max(contours, key=cv2.contourArea).reshape(-1, 2).astype(np.float64)
-    ring = np.stack([ring[:, 0], size[1] - 1 - ring[:, 1]], axis=1) * _RASTER_M + lo
-    if _signed_area(ring) < 0:
-        ring = ring[::-1]
-    step = max(1, round(_OUTLINE_STEP_M / _RASTER_M))
-    outline = ring[::step]
-    kps_2d = (kps - origin) @ basis.T
-    dist = np.linalg.norm(kps_2d[:, None, :] - ring[None, :, :], axis=2).min(axis=1)
-    corner_index = np.flatnonzero(dist < max(1e-3, 3 * _RASTER_M))
-    if len(corner_index) != 4:
-        raise InputError(
-            f"{where}: annotations.keypoints: contour_keypoints needs exactly 4 keypoints on the outline "
-            f"(the face corners), found {len(corner_index)}"
-        )
-    centre = kps_2d[corner_index].mean(axis=0)
-    polar = np.arctan2(*(kps_2d[corner_index] - centre).T[::-1])
-    corner_index = corner_index[np.argsort(polar)]  # counter-clockwise
-    return PlateTemplate(
-        origin=origin,
-        basis=basis,
-        normal=normal,
-        outline=outline,
-        area_m2=float(abs(_signed_area(ring))),
-        corner_index=corner_index,
-        corners_2d=kps_2d[corner_index],
-        keypoints_2d=kps_2d,
-    )
-
-
-def apply_homographies(H: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``points: (P, 2)`` mapped by each of ``H: (M, 3, 3)`` → (M, P, 2) (NaN/inf where w ≤ 0)."""
-    hom = np.concatenate([points, np.ones((len(points), 1))], axis=1) @ np.transpose(H, (0, 2, 1))  # (M, P, 3)
-    w = hom[..., 2:3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = hom[..., :2] / w
-    return np.where(w > 1e-12, out, np.nan)
 
 
 def _sample(image: np.ndarray, uv: np.ndarray, cap: float) -> np.ndarray:
@@ -273,14 +167,8 @@ def fit_outline(outline: np.ndarray, sdf: np.ndarray, H0: np.ndarray, *, max_res
         return _bilinear(sdf, project(h)[0])
 
     def jacobian(h: np.ndarray) -> np.ndarray:
-        uv, w = project(h)
-        gu, gv = _bilinear(grad_u, uv), _bilinear(grad_v, uv)
-        u, v = uv[:, 0], uv[:, 1]
-        # d(u, v)/dh for h = (h11 h12 h13 h21 h22 h23 h31 h32), u = (h11 x + h12 y + h13) / w, ...
-        return (
-            np.stack([gu * x, gu * y, gu, gv * x, gv * y, gv, -(gu * u + gv * v) * x, -(gu * u + gv * v) * y], axis=1)
-            / w[:, None]
-        )
+        uv = project(h)[0]
+        return homography_jacobian(h, pts[:, :2], np.stack([_bilinear(grad_u, uv), _bilinear(grad_v, uv)], axis=1))
 
     fit = least_squares(
         residuals, Hn0.ravel()[:8], jac=jacobian, loss="soft_l1", f_scale=max_residual_px, x_scale="jac"

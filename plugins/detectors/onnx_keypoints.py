@@ -20,10 +20,12 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from pydantic import Field, field_validator
 
 from posekit.errors import ConfigError, InputError
+from posekit.geometry.plate import PlateTemplate, fit_keypoints_to_edges, plate_template
 from posekit.learn.crops import refine_keypoints
 from posekit.learn.runtime import (
     ModelInfo,
@@ -83,6 +85,27 @@ class OnnxKeypointDetector(Detector):
             description="second pass: quarter-turn views of each crop (1, 2 or 4), keypoints their median",
         )
 
+        edge_refine: bool = Field(
+            False, description="last pass: fit the face outline to the image edges (posekit's, not paper 002's)"
+        )
+        edge_radii_px: tuple[float, ...] = Field(
+            (4.0, 2.0, 1.5), min_length=1, description="edge search half-widths, coarse to fine, px"
+        )
+        edge_blur_px: float = Field(1.0, ge=0, description="Gaussian sigma of the grey image before edge search, px")
+        edge_min_inliers: float = Field(
+            0.5, ge=0, le=1, description="least share of outline samples on an edge for the fit to be kept"
+        )
+        edge_max_shift_px: float = Field(
+            8.0, gt=0, description="a fit that moves a keypoint farther than this is dropped, px"
+        )
+
+        @field_validator("edge_radii_px")
+        @classmethod
+        def _radii(cls, value: tuple[float, ...]) -> tuple[float, ...]:
+            if any(not r > 0 for r in value):
+                raise ValueError(f"expected positive radii, got {value}")
+            return value
+
         @field_validator("refine_rotations")
         @classmethod
         def _rotations(cls, value: int) -> int:
@@ -96,6 +119,7 @@ class OnnxKeypointDetector(Detector):
         super().__init__(params, seed=seed)
         self._session: Any = None
         self._refiner: Any = None
+        self._templates: dict[int, tuple[Any, PlateTemplate]] = {}
         self._check_model_path()  # fail when the pipeline is built (posekit validate), not at the first frame
         if self.params.refine_model_path is not None:
             self._refiner = self._load_refiner()
@@ -219,6 +243,7 @@ class OnnxKeypointDetector(Detector):
         refined = np.zeros(len(found), dtype=bool)
         if p.refine_model_path is not None and len(found):
             found, refined = self._refine(frame, found, int(k))
+        grey = cv2.cvtColor(np.ascontiguousarray(frame.rgb), cv2.COLOR_RGB2GRAY) if p.edge_refine else None
         out = []
         for i in range(len(found)):
             cls = int(found.classes[i])
@@ -226,6 +251,9 @@ class OnnxKeypointDetector(Detector):
             keypoints = found.keypoints[i, :, :2].astype(np.float64)
             visibility = found.keypoints[i, :, 2].astype(np.float64)
             keypoints[visibility < p.min_keypoint_visibility] = np.nan
+            edge: dict[str, Any] = {}
+            if grey is not None and obj_id in models:
+                keypoints, edge = self._fit_edges(grey, keypoints, models[obj_id])
             out.append(
                 Detection(
                     obj_id=obj_id,
@@ -237,6 +265,7 @@ class OnnxKeypointDetector(Detector):
                         "class_index": cls,
                         "keypoint_visibility": visibility.round(4).tolist(),
                         "refined": bool(refined[i]),
+                        **edge,
                     },
                 )
             )
@@ -259,6 +288,23 @@ class OnnxKeypointDetector(Detector):
                                    rotations=p.refine_rotations)  # fmt: skip
         merged = np.where(ok[:, None, None], kps, found.keypoints).astype(np.float32)
         return replace(found, keypoints=merged), ok
+
+    def _template(self, model: Any) -> PlateTemplate:
+        cached = self._templates.get(model.obj_id)
+        if cached is None or cached[0] is not model:
+            try:
+                cached = (model, plate_template(model))
+            except InputError as err:
+                raise InputError(f"{type(self).__name__}: params.edge_refine needs a flat face: {err}") from err
+            self._templates[model.obj_id] = cached
+        return cached[1]
+
+    def _fit_edges(self, grey: np.ndarray, keypoints: np.ndarray, model: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        """:func:`posekit.geometry.plate.fit_keypoints_to_edges` with the node's params."""
+        p = self.params
+        return fit_keypoints_to_edges(grey, keypoints, self._template(model), min_inliers=p.edge_min_inliers,
+                                      max_shift_px=p.edge_max_shift_px, radii_px=p.edge_radii_px,
+                                      blur_px=p.edge_blur_px)  # fmt: skip
 
     @staticmethod
     def contract_scene() -> Any:

@@ -13,8 +13,9 @@ from posekit.datasets.objects import _brake_outline, brake_plate
 from posekit.datasets.synth import Synthesizer
 from posekit.errors import ConfigError, InputError
 from posekit.geometry.keypoints import image_angle_rad, project_model_keypoints
+from posekit.geometry.plate import plate_template
 from posekit.geometry.se3 import from_euler_xyz_deg, make_transform, rotation_angle_deg
-from posekit.plugins.detectors.contour_keypoints import ContourKeypointDetector, plate_template
+from posekit.plugins.detectors.contour_keypoints import ContourKeypointDetector
 from posekit.plugins.detectors.ground_truth import GroundTruthDetector
 from posekit.plugins.detectors.onnx_keypoints import OnnxKeypointDetector, letterbox
 from posekit.plugins.estimators.pnp import PnPEstimator
@@ -294,3 +295,47 @@ def test_a_missing_onnx_model_fails_at_validate_time(tmp_path, capsys) -> None:
     pipe.write_text("name: onnx_pnp\ndescription: x\n" + body % ", params: {model_path: /no/such.onnx}")
     assert main(["validate", str(pipe)]) == 2
     assert "model file not found: /no/such.onnx" in capsys.readouterr().err
+
+
+def _toy_on_plate(tmp_path, frame: Frame, keypoints_px: np.ndarray) -> str:
+    """A toy YOLOv8-pose model (S = 640) that 'finds' ``keypoints_px`` in ``frame``, with their bounding box."""
+    height, width = frame.shape
+    size = 640
+    r = min(size / height, size / width)
+    offset = np.array([(size - round(width * r)) // 2, (size - round(height * r)) // 2], dtype=float)
+    lo, hi = keypoints_px.min(axis=0) - 10, keypoints_px.max(axis=0) + 10
+    box = np.concatenate([((lo + hi) / 2) * r + offset, (hi - lo) * r])
+    kps = np.concatenate([_lb_centres(keypoints_px, r, offset), np.ones((len(keypoints_px), 1))], axis=1)
+    path = write_toy_pose_model(tmp_path / "plate.onnx", input_size=size, boxes_cxcywh=box[None],
+                                class_ids=np.array([0]), scores=np.array([0.9]), keypoints=kps[None],
+                                num_classes=1, brightness_anchor=False)  # fmt: skip
+    return str(path)
+
+
+def test_onnx_edge_refine_puts_a_few_pixel_error_on_the_plate_outline(tmp_path, brake_frames) -> None:
+    """A model 2-3 px off on a rendered flat plate (1280×720): the outline-to-edges fit ends within 0.5 px."""
+    _, frame, model = next(b for b in brake_frames if b[0] == "1280x2")
+    (gt,) = frame.gt
+    truth = project_model_keypoints(model, gt.cam_from_obj, frame.intrinsics)
+    off = truth + np.array([[2.0, -1.5], [-2.5, 1.0], [1.5, 2.0], [-2.0, -2.0], [2.5, 0.5]])
+    params = {"model_path": _toy_on_plate(tmp_path, frame, off)}
+    plain = OnnxKeypointDetector(params).detect(frame=frame.without_gt(), models={1: model})
+    (det,) = OnnxKeypointDetector({**params, "edge_refine": True}).detect(frame=frame.without_gt(), models={1: model})
+    assert np.linalg.norm(plain[0].keypoints - truth, axis=1).min() > 1.5 and "edge_refined" not in plain[0].extra
+    err = np.linalg.norm(det.keypoints - truth, axis=1)
+    assert det.extra["edge_refined"] and det.extra["edge_inlier_fraction"] > 0.8, det.extra
+    assert err.max() < 0.5, err
+    # a shift limit below the correction rejects the fit: the model's keypoints stay
+    (kept,) = OnnxKeypointDetector({**params, "edge_refine": True, "edge_max_shift_px": 1.0}).detect(
+        frame=frame.without_gt(), models={1: model}
+    )
+    assert not kept.extra["edge_refined"]
+    np.testing.assert_allclose(kept.keypoints, plain[0].keypoints)
+    # keypoints off their face: a clear error naming the parameter and the model
+    bent = np.asarray(model.annotations["keypoints"], dtype=float).reshape(-1, 3).copy()
+    bent[0, 2] += 0.02
+    odd = replace(model, annotations={**model.annotations, "keypoints": bent.tolist()})
+    with pytest.raises(InputError, match=r"params.edge_refine needs a flat face: model 1: .*not coplanar"):
+        OnnxKeypointDetector({**params, "edge_refine": True}).detect(frame=frame.without_gt(), models={1: odd})
+    with pytest.raises(ConfigError, match=r"params.edge_radii_px: .*expected positive radii"):
+        OnnxKeypointDetector({**params, "edge_radii_px": [2.0, 0.0]})
