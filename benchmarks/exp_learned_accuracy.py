@@ -47,12 +47,14 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from _paper000_common import jsonable
 
 from posekit.datasets.objects import get_object
 from posekit.datasets.synth import generate
 from posekit.errors import PosekitError
+from posekit.geometry.plate import fit_keypoints_to_edges, plate_template
 from posekit.learn.crops import refine_keypoints
 from posekit.learn.runtime import Decoded, YoloSession, load_yolo
 from posekit.learn.validate import ValSet, scenario_valset
@@ -101,6 +103,13 @@ def load_model(path: Path, kind: str, threads: int | None) -> YoloSession:
     return model
 
 
+def rendered_models(root: Path) -> dict[int, Any]:
+    """The library objects the frames in ``root`` were rendered from (synth_info.json maps obj_id -> name):
+    the models the training used, with their names and keypoint annotations."""
+    rendered = json.loads((root / "synth_info.json").read_text())["models"]
+    return {int(o): get_object(name, int(o)) for o, name in rendered.items()}
+
+
 def render_test_set(
     scenario: str,
     root: Path,
@@ -117,10 +126,7 @@ def render_test_set(
         generate(scenario, root, scenes=args.scenes, frames=args.frames, seed=args.seed, width=width, height=height,
                  progress=lambda done, total: bar.update(task, completed=done, total=total))  # fmt: skip
     bar.remove_task(task)
-    # The library objects the frames were rendered from (synth_info.json maps obj_id -> name): the
-    # models the training used, with their names and keypoint annotations.
-    rendered = json.loads((root / "synth_info.json").read_text())["models"]
-    models = {int(o): get_object(name, int(o)) for o, name in rendered.items()}
+    models = rendered_models(root)
     wrong = [
         f"{o} ({name})"
         for o, name in zip(model.class_obj_ids, model.class_names, strict=True)
@@ -281,6 +287,33 @@ def refine_all(
     return out, float(np.median(times)) if times else 0.0
 
 
+def edge_fit_all(
+    model: YoloSession, val: ValSet, preds: Sequence[Decoded], conf: float, models: dict[int, Any], bar: Any
+) -> tuple[list[Decoded], float]:
+    """``preds`` with the detections above ``conf`` moved onto their outline's image edges
+    (:func:`posekit.geometry.plate.fit_keypoints_to_edges`, the defaults of ``detectors.onnx_keypoints``'s
+    ``edge_refine``), and the median time of the fit per image (s)."""
+    templates = {o: plate_template(m) for o, m in models.items()}
+    ids = np.asarray(model.class_obj_ids, dtype=np.int64)
+    out, times = [], []
+    task = bar.add_task("edge fit", total=len(preds))
+    for rgb, det in zip(val.images, preds, strict=True):
+        assert det.keypoints is not None
+        merged = det.keypoints.copy()
+        t0 = time.perf_counter()
+        grey = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+        for i in np.flatnonzero(det.scores >= conf):
+            kps, _ = fit_keypoints_to_edges(
+                grey, merged[i, :, :2].astype(np.float64), templates[int(ids[det.classes[i]])]
+            )
+            merged[i, :, :2] = kps
+        times.append(time.perf_counter() - t0)
+        out.append(replace(det, keypoints=merged))
+        bar.advance(task)
+    bar.remove_task(task)
+    return out, float(np.median(times)) if times else 0.0
+
+
 def run_keypoints(args: argparse.Namespace, data: Path, bar: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """The keypoint models' errors on the brake-plates test frames, after the first pass and after the
     second (crop) pass; also the finite errors (px at 1280 width) of each."""
@@ -299,6 +332,11 @@ def run_keypoints(args: argparse.Namespace, data: Path, bar: Any) -> tuple[dict[
         passes["two passes"], crop_seconds = refine_all(crop, val, preds, args.conf, args.rotations, bar)
         out["rotations"] = args.rotations
         out["model_crop"], out["median_crop_ms"] = str(args.model_crop), 1e3 * crop_seconds
+    if args.edges:
+        root = data / _folder(KEYPOINT_SCENARIO, args)
+        last = passes[list(passes)[-1]]
+        passes["+ edge fit"], edge_seconds = edge_fit_all(model, val, last, args.conf, rendered_models(root), bar)
+        out["median_edge_ms"] = 1e3 * edge_seconds
     errors_px: dict[str, np.ndarray] = {}
     out["passes"] = {}
     for name, found in passes.items():
@@ -380,6 +418,8 @@ def markdown_keypoints(kp: dict[str, Any]) -> list[str]:
     if "model_crop" in kp:
         second = (f" Second pass: `{kp['model_crop']}`, {kp['rotations']} rotation(s) per crop, median "
                   f"{kp['median_crop_ms']:.1f} ms per image.")  # fmt: skip
+    if "median_edge_ms" in kp:
+        second += f" Edge fit: median {kp['median_edge_ms']:.1f} ms per image."
     lines = [
         "## Keypoints", "",
         f"First pass: `{kp['model']}` on {kp['test_set']}, {kp['images']} images of {_size(kp['image_size'])}; "
@@ -433,6 +473,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--first-pass-only", action="store_true", help="do not run the second (crop) pass")
     parser.add_argument("--rotations", type=int, default=4, choices=(1, 2, 4),
                         help="quarter-turn views per crop, second pass (default 4, as the pipelines)")  # fmt: skip
+    parser.add_argument("--edges", action="store_true",
+                        help="last pass: the outline-to-edges fit (onnx_keypoints edge_refine)")  # fmt: skip
     parser.add_argument("--scenes", type=int, default=10, help="rendered scenes per scenario (default 10)")
     parser.add_argument("--frames", type=int, default=8, help="frames per scene (default 8)")
     parser.add_argument("--seed", type=int, default=700_000, help="seed of the test scenes (default 700000)")

@@ -21,7 +21,8 @@ nine PnP ones with the training-free contour keypoints (the paper uses a YOLOv8-
 can be downloaded here), and, with ``--gt``, the ``_gt`` twins (the oracle detector: GT boxes,
 r_z and GT keypoints with 0.5 px noise), which isolate the estimators; with ``--yolo``, the
 ``paper002_yolo_pnp_*`` pipelines: the paper's hybrid system with the shipped keypoint models
-(``models/brake-plates/keypoints`` and its second pass, ``models/brake-plates/keypoints-crop``).
+(``models/brake-plates/keypoints`` and its second pass, ``models/brake-plates/keypoints-crop``,
+then the outline-to-edges fit, ``edge_refine``).
 A last table picks, per pose, the best repeat of each family's eight variants, as the paper
 reports its hybrid. ``--report-only`` rewrites the tables from the stored JSON.
 """

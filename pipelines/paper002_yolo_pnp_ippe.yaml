@@ -3,11 +3,12 @@ paper: "002"
 description: >
   Paper 002's hybrid system (§ 5): YOLOv8-pose keypoints of the brake plate (four corners and
   the reference point, § 5.1; posekit's keypoint model, models/brake-plates/keypoints, with its
-  second pass on full-resolution crops, models/brake-plates/keypoints-crop), then
-  IPPE (§ 5.3.2).
+  second pass on full-resolution crops, models/brake-plates/keypoints-crop),
+  fitted to the image edges of the plate's outline (posekit's addition: `edge_refine`), then IPPE (§ 5.3.2).
   Grasp: a suction cup at the plate's centre of gravity on its top face.
 nodes:
   detect: {uses: detectors.onnx_keypoints, params: {model_path: models/brake-plates/keypoints,
-                                               refine_model_path: models/brake-plates/keypoints-crop}}
+                                               refine_model_path: models/brake-plates/keypoints-crop,
+                                               edge_refine: true}}
   pose:   {uses: estimators.pnp, inputs: [detect], params: {solver: ippe}}
   grasp:  {uses: graspers.suction_cog, inputs: [pose]}
