@@ -27,6 +27,7 @@ from posekit.types import ObjectModel
 __all__ = [
     "EdgeFit",
     "PlateTemplate",
+    "PlateTemplates",
     "apply_homographies",
     "fit_face_to_edges",
     "fit_keypoints_to_edges",
@@ -125,6 +126,20 @@ def plate_template(model: ObjectModel, *, planarity_tolerance_m: float = 1e-3) -
     )
 
 
+class PlateTemplates:
+    """:func:`plate_template` per model, computed once (a model replaced under the same obj_id is re-read)."""
+
+    def __init__(self) -> None:
+        self._cache: dict[int, tuple[ObjectModel, PlateTemplate]] = {}
+
+    def __call__(self, model: ObjectModel) -> PlateTemplate:
+        cached = self._cache.get(model.obj_id)
+        if cached is None or cached[0] is not model:
+            cached = (model, plate_template(model))
+            self._cache[model.obj_id] = cached
+        return cached[1]
+
+
 def apply_homographies(H: np.ndarray, points: np.ndarray) -> np.ndarray:
     """``points: (P, 2)`` mapped by each of ``H: (M, 3, 3)`` → (M, P, 2) (NaN/inf where w ≤ 0)."""
     hom = np.concatenate([points, np.ones((len(points), 1))], axis=1) @ np.transpose(H, (0, 2, 1))  # (M, P, 3)
@@ -173,8 +188,8 @@ class EdgeFit:
     polarity: int
 
 
-def _outline_normals(H: np.ndarray, outline: np.ndarray) -> np.ndarray:
-    """(P, 2) outward unit image normals of the closed ``outline`` (P, 2) mapped by ``H``."""
+def _outline_normals(H: np.ndarray, outline: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(image points (P, 2), their outward unit normals (P, 2)) of the closed ``outline`` (P, 2) mapped by ``H``."""
     tangent = np.roll(outline, -1, axis=0) - np.roll(outline, 1, axis=0)
     x, y = outline[:, 0], outline[:, 1]
     hom = np.stack([x, y, np.ones_like(x)], axis=1) @ H.T
@@ -184,7 +199,7 @@ def _outline_normals(H: np.ndarray, outline: np.ndarray) -> np.ndarray:
     jt = (tangent @ H[:2, :2].T - uv * (tangent @ H[2, :2])[:, None]) / w
     jt /= np.maximum(np.linalg.norm(jt, axis=1, keepdims=True), 1e-12)
     outward = 1.0 if signed_area(uv) > 0 else -1.0  # the tangent turned clockwise points out of a CCW ring
-    return outward * np.stack([jt[:, 1], -jt[:, 0]], axis=1)
+    return uv, outward * np.stack([jt[:, 1], -jt[:, 0]], axis=1)
 
 
 def fit_face_to_edges(
@@ -230,8 +245,7 @@ def fit_face_to_edges(
     dist = np.zeros(len(outline))
     for radius in radii_px:
         for _ in range(iterations):
-            normals = _outline_normals(H, outline)
-            uv = apply_homographies(H[None], outline)[0]
+            uv, normals = _outline_normals(H, outline)
             offsets, strength, polarity = edge_offsets(image, uv, normals, radius_px=radius, polarity=polarity)
             good = strength > min_gradient
             used = good & (strength > min_strength * np.median(strength[good])) if good.any() else good

@@ -20,11 +20,11 @@ from pydantic import Field
 
 from posekit.geometry.camera import pixel_rays
 from posekit.geometry.planes import fit_planes_ransac
-from posekit.geometry.plate import PlateTemplate, apply_homographies, homography_jacobian, plate_template
+from posekit.geometry.plate import PlateTemplate, PlateTemplates, apply_homographies, homography_jacobian
 from posekit.stages import Detector, Models, StageParams
-from posekit.types import Detection, Frame, ObjectModel
+from posekit.types import Detection, Frame
 
-__all__ = ["ContourKeypointDetector", "PlateTemplate", "plate_template"]
+__all__ = ["ContourKeypointDetector"]
 
 
 def _sample(image: np.ndarray, uv: np.ndarray, cap: float) -> np.ndarray:
@@ -223,14 +223,7 @@ class ContourKeypointDetector(Detector):
 
     def __init__(self, params: Any = None, *, seed: int = 0) -> None:
         super().__init__(params, seed=seed)
-        self._templates: dict[int, tuple[ObjectModel, PlateTemplate]] = {}
-
-    def _template(self, model: ObjectModel) -> PlateTemplate:
-        cached = self._templates.get(model.obj_id)
-        if cached is None or cached[0] is not model:
-            cached = (model, plate_template(model))
-            self._templates[model.obj_id] = cached
-        return cached[1]
+        self._template = PlateTemplates()
 
     def detect(self, *, frame: Frame, models: Models) -> list[Detection]:
         p = self.params

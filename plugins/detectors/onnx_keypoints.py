@@ -25,7 +25,7 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from posekit.errors import ConfigError, InputError
-from posekit.geometry.plate import PlateTemplate, fit_keypoints_to_edges, plate_template
+from posekit.geometry.plate import PlateTemplates, fit_keypoints_to_edges
 from posekit.learn.crops import refine_keypoints
 from posekit.learn.runtime import (
     ModelInfo,
@@ -119,7 +119,7 @@ class OnnxKeypointDetector(Detector):
         super().__init__(params, seed=seed)
         self._session: Any = None
         self._refiner: Any = None
-        self._templates: dict[int, tuple[Any, PlateTemplate]] = {}
+        self._templates = PlateTemplates()
         self._check_model_path()  # fail when the pipeline is built (posekit validate), not at the first frame
         if self.params.refine_model_path is not None:
             self._refiner = self._load_refiner()
@@ -243,7 +243,7 @@ class OnnxKeypointDetector(Detector):
         refined = np.zeros(len(found), dtype=bool)
         if p.refine_model_path is not None and len(found):
             found, refined = self._refine(frame, found, int(k))
-        grey = cv2.cvtColor(np.ascontiguousarray(frame.rgb), cv2.COLOR_RGB2GRAY) if p.edge_refine else None
+        grey = _smoothed_grey(frame.rgb, p.edge_blur_px) if p.edge_refine and len(found) else None
         out = []
         for i in range(len(found)):
             cls = int(found.classes[i])
@@ -289,22 +289,17 @@ class OnnxKeypointDetector(Detector):
         merged = np.where(ok[:, None, None], kps, found.keypoints).astype(np.float32)
         return replace(found, keypoints=merged), ok
 
-    def _template(self, model: Any) -> PlateTemplate:
-        cached = self._templates.get(model.obj_id)
-        if cached is None or cached[0] is not model:
-            try:
-                cached = (model, plate_template(model))
-            except InputError as err:
-                raise InputError(f"{type(self).__name__}: params.edge_refine needs a flat face: {err}") from err
-            self._templates[model.obj_id] = cached
-        return cached[1]
-
     def _fit_edges(self, grey: np.ndarray, keypoints: np.ndarray, model: Any) -> tuple[np.ndarray, dict[str, Any]]:
-        """:func:`posekit.geometry.plate.fit_keypoints_to_edges` with the node's params."""
+        """:func:`posekit.geometry.plate.fit_keypoints_to_edges` with the node's params on the frame's
+        ``grey`` image, already smoothed by ``edge_blur_px``."""
         p = self.params
-        return fit_keypoints_to_edges(grey, keypoints, self._template(model), min_inliers=p.edge_min_inliers,
+        try:
+            template = self._templates(model)
+        except InputError as err:
+            raise InputError(f"{type(self).__name__}: params.edge_refine needs a flat face: {err}") from err
+        return fit_keypoints_to_edges(grey, keypoints, template, min_inliers=p.edge_min_inliers,
                                       max_shift_px=p.edge_max_shift_px, radii_px=p.edge_radii_px,
-                                      blur_px=p.edge_blur_px)  # fmt: skip
+                                      blur_px=0.0)  # fmt: skip
 
     @staticmethod
     def contract_scene() -> Any:
@@ -322,3 +317,9 @@ class OnnxKeypointDetector(Detector):
             return {"model_path": str(toy_pose_model_scene()[1]), "input_size": 320, "conf_threshold": 0.5}
 
     contract_params = _ContractParams()
+
+
+def _smoothed_grey(rgb: np.ndarray, sigma_px: float) -> np.ndarray:
+    """(H, W) float32 grey of ``rgb``, Gaussian-smoothed once per frame for every detection's edge fit."""
+    grey = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    return cv2.GaussianBlur(grey, (0, 0), sigma_px) if sigma_px > 0 else grey
