@@ -86,7 +86,7 @@ class OnnxKeypointDetector(Detector):
         )
 
         edge_refine: bool = Field(
-            False, description="last pass: fit the face outline to the image edges (posekit's, not paper 002's)"
+            False, description="last pass: fit the face's pose to the image edges of its outline (posekit's, not 002's)"
         )
         edge_radii_px: tuple[float, ...] = Field(
             (4.0, 2.0, 1.5), min_length=1, description="edge search half-widths, coarse to fine, px"
@@ -96,7 +96,12 @@ class OnnxKeypointDetector(Detector):
             0.5, ge=0, le=1, description="least share of outline samples on an edge for the fit to be kept"
         )
         edge_max_shift_px: float = Field(
-            8.0, gt=0, description="a fit that moves a keypoint farther than this is dropped, px"
+            16.0, gt=0, description="a fit that moves a keypoint farther than this is dropped, px"
+        )
+        edge_max_side_band_px: float = Field(
+            3.0,
+            ge=0,
+            description="outline samples where the plate's side face shows wider than this are not searched, px",
         )
 
         @field_validator("edge_radii_px")
@@ -253,7 +258,7 @@ class OnnxKeypointDetector(Detector):
             keypoints[visibility < p.min_keypoint_visibility] = np.nan
             edge: dict[str, Any] = {}
             if grey is not None and obj_id in models:
-                keypoints, edge = self._fit_edges(grey, keypoints, models[obj_id])
+                keypoints, edge = self._fit_edges(grey, keypoints, models[obj_id], frame.intrinsics.K)
             out.append(
                 Detection(
                     obj_id=obj_id,
@@ -289,17 +294,19 @@ class OnnxKeypointDetector(Detector):
         merged = np.where(ok[:, None, None], kps, found.keypoints).astype(np.float32)
         return replace(found, keypoints=merged), ok
 
-    def _fit_edges(self, grey: np.ndarray, keypoints: np.ndarray, model: Any) -> tuple[np.ndarray, dict[str, Any]]:
-        """:func:`posekit.geometry.plate.fit_keypoints_to_edges` with the node's params on the frame's
-        ``grey`` image, already smoothed by ``edge_blur_px``."""
+    def _fit_edges(
+        self, grey: np.ndarray, keypoints: np.ndarray, model: Any, K: np.ndarray
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """:func:`posekit.geometry.plate.fit_keypoints_to_edges` (the pose fit, camera matrix ``K``) with the
+        node's params on the frame's ``grey`` image, already smoothed by ``edge_blur_px``."""
         p = self.params
         try:
             template = self._templates(model)
         except InputError as err:
             raise InputError(f"{type(self).__name__}: params.edge_refine needs a flat face: {err}") from err
-        return fit_keypoints_to_edges(grey, keypoints, template, min_inliers=p.edge_min_inliers,
+        return fit_keypoints_to_edges(grey, keypoints, template, K, min_inliers=p.edge_min_inliers,
                                       max_shift_px=p.edge_max_shift_px, radii_px=p.edge_radii_px,
-                                      blur_px=0.0)  # fmt: skip
+                                      blur_px=0.0, max_side_band_px=p.edge_max_side_band_px)  # fmt: skip
 
     @staticmethod
     def contract_scene() -> Any:
