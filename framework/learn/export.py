@@ -129,6 +129,7 @@ def write_model_json(
     metrics: Mapping[str, Any] | None = None,
     crop_fill: tuple[float, float] | None = None,
     keypoint_mirror: KeypointMirror | None = None,
+    output: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write ``folder/model.json`` describing ``folder/model.onnx``.
 
@@ -141,6 +142,7 @@ def write_model_json(
         crop_fill: the (low, high) fill of a crop-mode model (the second keypoint pass).
         keypoint_mirror: the keypoints' mirror symmetry, when the model was trained modulo it
             (its keypoints are relabelled by their winding at inference).
+        output: the ``output`` section of another layout (the SSD head's); None: the YOLOv8 layout.
     """
     folder = Path(folder)
     w, h = int(input_size[0]), int(input_size[1])
@@ -189,6 +191,8 @@ def write_model_json(
         "metrics": dict(metrics or {}),
         "posekit_version": posekit_version(),
     }
+    if output is not None:
+        doc["output"] = dict(output)
     out = folder / MODEL_JSON
     out.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
     return out

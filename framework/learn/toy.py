@@ -13,7 +13,7 @@ import numpy as np
 
 from posekit.learn.runtime import expected_anchors
 
-__all__ = ["write_yolo_graph"]
+__all__ = ["write_ssd_graph", "write_yolo_graph"]
 
 
 def write_yolo_graph(
@@ -76,6 +76,65 @@ def write_yolo_graph(
     if k:
         meta["kpt_shape"] = str([k, 3])
     helper.set_model_props(model, meta)
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return Path(path)
+
+
+def write_ssd_graph(
+    path: str | os.PathLike[str],
+    *,
+    input_size: tuple[int, int],
+    boxes: np.ndarray,
+    class_ids: np.ndarray,
+    scores: np.ndarray,
+    num_classes: int,
+    num_priors: int = 100,
+    background_index: int | None = 0,
+    output_names: tuple[str, str] = ("boxes", "scores"),
+    brightness_prior: bool = True,
+) -> Path:
+    """A hand-built ONNX graph in the SSD layout: ``images`` (1, 3, H, W) → boxes (1, N, 4), scores (1, N, C).
+
+    Rows 0..M−1 hold ``boxes: (M, 4)`` as given (decoded boxes or offsets, the caller's layout) and
+    ``scores`` at their classes; with a background column (C = nc + 1) it takes 1 − score there and
+    1 on the other rows. With ``brightness_prior`` row M, a centred box, scores the input's mean for
+    class 0 (so the output depends on the image).
+    """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    w, h = input_size
+    m, bg = len(boxes), background_index
+    c = num_classes + (bg is not None)
+    columns = np.array([i + (bg is not None and i >= bg) for i in range(num_classes)])  # class index → column
+    base_boxes = np.zeros((1, num_priors, 4), np.float32)
+    base_boxes[0, :m] = np.asarray(boxes, np.float32)
+    base_scores = np.zeros((1, num_priors, c), np.float32)
+    base_scores[0, np.arange(m), columns[np.asarray(class_ids)]] = scores
+    if bg is not None:
+        base_scores[0, :, bg] = 1.0 - base_scores[0].sum(axis=1)
+    gain = np.zeros_like(base_scores)
+    if brightness_prior:
+        base_boxes[0, m] = [0.375, 0.375, 0.625, 0.625]
+        gain[0, m, columns[0]] = 1.0
+    nodes = [
+        helper.make_node("ReduceMean", ["images"], ["mean"], keepdims=0),
+        helper.make_node("Mul", ["gain", "mean"], ["scaled"]),
+        helper.make_node("Add", ["base_scores", "scaled"], [output_names[1]]),
+        helper.make_node("Identity", ["base_boxes"], [output_names[0]]),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "ssd_like",
+        [helper.make_tensor_value_info("images", TensorProto.FLOAT, [1, 3, h, w])],
+        [helper.make_tensor_value_info(output_names[0], TensorProto.FLOAT, [1, num_priors, 4]),
+         helper.make_tensor_value_info(output_names[1], TensorProto.FLOAT, [1, num_priors, c])],
+        initializer=[numpy_helper.from_array(base_boxes, "base_boxes"), numpy_helper.from_array(base_scores,
+                     "base_scores"), numpy_helper.from_array(gain, "gain")],
+    )  # fmt: skip
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="ssd-like")
+    model.ir_version = 8
     onnx.checker.check_model(model)
     onnx.save(model, str(path))
     return Path(path)

@@ -56,6 +56,8 @@ __all__ = [
 
 CHECKPOINT = "checkpoint.pt"
 _KINDS = ("detector", "keypoints")
+#: Detector heads: YOLOv8-style (:mod:`posekit.learn.models`) or SSD (:mod:`posekit.learn.ssd`, paper 001).
+ARCHS = ("yolo", "ssd")
 
 
 @dataclass(frozen=True)
@@ -75,6 +77,7 @@ class TrainConfig:
         crop_fill: crop mode, the second keypoint pass (:mod:`posekit.learn.crops`): images are
             ``imgsz`` squares around one target whose box's longest side is this share (low, high)
             of the side, and the network has the heatmap keypoint head; None: whole frames.
+        arch: the detector head, one of :data:`ARCHS` (ssd: detectors only).
     """
 
     kind: str = "detector"
@@ -94,6 +97,7 @@ class TrainConfig:
     ema_tau: float = 500.0
     loss: LossConfig = field(default_factory=LossConfig)
     crop_fill: tuple[float, float] | None = None
+    arch: str = "yolo"
 
     def __post_init__(self) -> None:
         if self.crop_fill is not None:
@@ -113,6 +117,8 @@ class TrainConfig:
                 "(low, high) with 0 < low ≤ high ≤ 1",
             ),
             ("crop_fill", self.crop_fill is None or self.kind == "keypoints", "None for a detector"),
+            ("arch", self.arch in ARCHS, f"one of {list(ARCHS)}"),
+            ("arch", self.arch == "yolo" or self.kind == "detector", "'yolo' for a keypoint model"),
         ]
         for name, ok, want in checks:
             if not ok:
@@ -296,10 +302,17 @@ class Trainer:
         random.seed(config.seed)
         self.np_rng = np.random.default_rng(config.seed)  # the sample order within each epoch
         head = "heatmap" if config.crop_fill is not None else "anchor"  # the crop model sees one central object
-        self.model = build_model(num_classes, config.size, num_keypoints, seed=config.seed, keypoint_head=head)
+        self.model: Any
+        if config.arch == "ssd":
+            from posekit.learn.ssd import SsdLoss, build_ssd
+
+            self.model = build_ssd(num_classes, config.size, seed=config.seed)
+            self.loss: Any = SsdLoss(self.model)
+        else:
+            self.model = build_model(num_classes, config.size, num_keypoints, seed=config.seed, keypoint_head=head)
+            self.loss = YoloLoss(self.model, config.loss)
         self.model.keypoint_mirror = keypoint_mirror  # the EMA copy below carries it
         self.model.reset_head_bias(config.imgsz)
-        self.loss = YoloLoss(self.model, config.loss)
         self.opt = torch.optim.AdamW(_param_groups(self.model, config.weight_decay), lr=config.lr, betas=(0.937, 0.999))
         total = config.epochs * config.steps_per_epoch
         self.sched = torch.optim.lr_scheduler.LambdaLR(
@@ -316,7 +329,8 @@ class Trainer:
     def _fingerprint(self) -> dict[str, Any]:
         c = self.cfg
         out = {"kind": c.kind, "size": c.size, "epochs": c.epochs, "images_per_epoch": c.images_per_epoch,
-               "batch": c.batch, "imgsz": c.imgsz, "seed": c.seed, "nc": self.model.nc, "nk": self.nk}  # fmt: skip
+               "batch": c.batch, "imgsz": c.imgsz, "seed": c.seed, "nc": self.model.nc, "nk": self.nk,
+               "arch": c.arch}  # fmt: skip
         data = getattr(self.sampler, "config", None)  # the generator's settings: other data is another run
         if hasattr(data, "model_dump"):
             out["data"] = data.model_dump(mode="json")
@@ -702,9 +716,16 @@ def finish(
     cfg, out = trainer.cfg, result.out_dir
     size = (cfg.imgsz, cfg.imgsz)
     temperatures = choose_heat_temperature(result.model, val, table.obj_ids, cfg.imgsz) if result.model.heatmap else {}
-    onnx_path = export_onnx(result.model, out / "model.onnx", input_size=size, class_names=table.names)
     probe = letterbox(val.images[0], cfg.imgsz)[0] if len(val) else np.full((*size, 3), 114, np.uint8)
-    parity = onnx_parity(result.model, onnx_path, to_blob(probe))
+    output = None
+    if cfg.arch == "ssd":
+        from posekit.learn.ssd import export_ssd, ssd_output_json, ssd_parity
+
+        onnx_path = export_ssd(result.model, out / "model.onnx", input_size=size, class_names=table.names)
+        parity, output = ssd_parity(result.model, onnx_path, to_blob(probe)), ssd_output_json(result.model, size)
+    else:
+        onnx_path = export_onnx(result.model, out / "model.onnx", input_size=size, class_names=table.names)
+        parity = onnx_parity(result.model, onnx_path, to_blob(probe))
     last = result.history[-1] if result.history else {}
     names = dict(zip(table.obj_ids, table.names, strict=True))
     metrics = {
@@ -731,6 +752,7 @@ def finish(
     json_path = write_model_json(out, net=result.model, kind=cfg.kind, input_size=size,
                                  classes=list(zip(table.names, table.obj_ids, strict=True)),
                                  keypoint_names=table.keypoint_names, training=training, metrics=metrics,
-                                 crop_fill=cfg.crop_fill, keypoint_mirror=mirror)  # fmt: skip
-    curve = plot_curve(result.history, out / "curve.png", title=f"{cfg.kind} {cfg.size} {cfg.imgsz}px")
+                                 crop_fill=cfg.crop_fill, keypoint_mirror=mirror, output=output)  # fmt: skip
+    title = f"{cfg.kind} {cfg.arch + ' ' if cfg.arch != 'yolo' else ''}{cfg.size} {cfg.imgsz}px"
+    curve = plot_curve(result.history, out / "curve.png", title=title)
     return {"onnx": onnx_path, "json": json_path, "curve": curve}

@@ -141,6 +141,8 @@ def _rendered_as(root: Path, **settings: Any) -> bool:
 @torch.no_grad()
 def predict_torch(model: Any, rgb: np.ndarray, imgsz: int, conf: float, iou: float) -> Any:
     """Detections of one image by a torch :class:`YoloNet` through the ONNX decoding path (image px)."""
+    if hasattr(model, "predict_image"):  # another export layout (the SSD head) decodes its own
+        return model.predict_image(rgb, imgsz, conf, iou)
     image, r, offset = letterbox(rgb, imgsz)
     out = model.inference(torch.from_numpy(to_blob(image)))[0].numpy()
     nk = getattr(model, "nk", 0)
