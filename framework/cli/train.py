@@ -1,4 +1,4 @@
-"""``posekit train``: learned detectors and keypoint models, trained with torch and exported to ONNX."""
+"""``posekit train``: learned detectors, keypoint and rotation models, trained with torch and exported to ONNX."""
 
 from __future__ import annotations
 
@@ -17,6 +17,9 @@ from posekit.cli.app import EXIT_INPUT, app, err_console, out_console
 #: 18 × 800 images at 320 px (boxes of cups in 640×480 frames); keypoints 12 × 800 at 480 px
 #: (sub-pixel corners in 1280×720 frames need the finer input).
 _RECIPES = {"detector": {"epochs": 18, "imgsz": 320}, "keypoints": {"epochs": 12, "imgsz": 480}}
+#: ``--arch ssd``: 30 × 800 images at 384 px (paper 001 §IV-C resizes to 300 px; the thin screwdriver
+#: needs the finer input: AP 0.16 at 288 px after 18 epochs), tools-table in about 25 min on 2 CPU cores.
+_SSD_RECIPE = {"epochs": 30, "imgsz": 384}
 #: The second keypoint pass (``--crop``): 256 px crops in which the box's longest side is 50–70 %;
 #: the heatmap keypoint head (its terms weighted up: the boxes of centred crops teach the network
 #: little), its aggregated keypoints trained with the L1 term, 8 images per step.
@@ -25,12 +28,13 @@ _CROP_RECIPE = {"epochs": 24, "imgsz": 256, "batch": 8, "fill": (0.5, 0.7), "kpt
 
 @app.command("train")
 def train_cmd(
-    kind: Annotated[str, typer.Argument(metavar="KIND", help="detector or keypoints")],
+    kind: Annotated[str, typer.Argument(metavar="KIND", help="detector, keypoints or rotation")],
     out: Annotated[Path, typer.Option(help="model folder: model.onnx, model.json, curve.png, checkpoint.pt")],
     models: Annotated[Path | None, typer.Option(help="BOP models folder or meshes (default: the scenario's)")] = None,
     scenario: Annotated[str | None, typer.Option(help="validate on rendered scenes of it, e.g. retail-fallen")] = None,
     epochs: Annotated[
-        int | None, typer.Option(min=1, help="epochs (default: detector 18, keypoints 12, --crop 24)")
+        int | None,
+        typer.Option(min=1, help="epochs (default: detector 18, keypoints 12, --crop 24, ssd 30, rotation 16)"),
     ] = None,
     size: Annotated[str, typer.Option(help="size preset: nano or small")] = "nano",
     seed: Annotated[int, typer.Option(min=0, help="seed of the weights, the data and the order")] = 0,
@@ -40,7 +44,7 @@ def train_cmd(
     imgsz: Annotated[
         int | None,
         typer.Option(
-            min=32, help="square input, px, multiple of 32 (default: detector 320, keypoints 480, --crop 256)"
+            min=32, help="square input, px, multiple of 32 (default: detector 320, keypoints 480, --crop 256, ssd 384)"
         ),
     ] = None,
     batch: Annotated[int | None, typer.Option(min=1, help="images per optimiser step (default 16, --crop 8)")] = None,
@@ -53,19 +57,32 @@ def train_cmd(
     crop: Annotated[
         bool, typer.Option(help="keypoints: train the second pass, run on a crop around each first-pass box")
     ] = False,
+    arch: Annotated[str, typer.Option(help="detector head: yolo (YOLOv8-style) or ssd (paper 001's SSD)")] = "yolo",
+    crops: Annotated[
+        int | None, typer.Option(min=1, help="rotation: rendered training crops (default 20000, --pretrain 12000)")
+    ] = None,
+    init: Annotated[Path | None, typer.Option(help="rotation: start from this checkpoint.pt (pre-training)")] = None,
+    pretrain: Annotated[
+        bool, typer.Option(help="rotation: train on the object library's other shapes (ImageNet's stand-in)")
+    ] = False,
+    data_variant: Annotated[
+        str, typer.Option(help="rotation: renders (plain grey), backgrounds (+ random backgrounds) or full (+ augment)")
+    ] = "full",
 ) -> None:
-    """Train a YOLO-style detector or keypoint model from meshes on the CPU; write model.onnx + model.json."""
-    try:
-        import onnx  # noqa: F401
-        import torch  # noqa: F401
-    except ImportError as err:
-        err_console.print(f"error: posekit train needs torch and onnx ({err.name} is missing): install the learn "
-                          "extra, pip install 'posekit[learn]'", highlight=False, markup=False)  # fmt: skip
-        raise typer.Exit(EXIT_INPUT) from err
+    """Train a detector, keypoint or rotation model from meshes on the CPU; write model.onnx + model.json."""
+    _require_learn()
+    if kind == "rotation":
+        from posekit.cli.train_rotation import run_rotation_training
+
+        run_rotation_training(out=out, models=models, scenario=scenario, epochs=epochs, seed=seed, resume=resume,
+                              batch=batch, crops=crops, workers=workers, init=init, pretrain=pretrain,
+                              variant=data_variant, threads=threads, progress=err_console.is_terminal)  # fmt: skip
+        return _print_written(out)
     from posekit.learn.loss import LossConfig
     from posekit.learn.train import TrainConfig, resolve_source, run_training
 
     recipe = _CROP_RECIPE if crop else _RECIPES.get(kind, _RECIPES["detector"])  # a bad kind fails in TrainConfig
+    recipe = _SSD_RECIPE if arch == "ssd" else recipe
     epochs = epochs if epochs is not None else recipe["epochs"]
     imgsz = imgsz if imgsz is not None else recipe["imgsz"]
     batch = batch if batch is not None else recipe.get("batch", 16)
@@ -73,9 +90,10 @@ def train_cmd(
     if crop:
         extra = {"crop_fill": recipe["fill"], "loss": LossConfig(kpt_l1=recipe["kpt_l1"], heat=recipe["heat"])}
     config = TrainConfig(kind=kind, size=size, epochs=epochs, images_per_epoch=images_per_epoch, batch=batch,
-                         imgsz=imgsz, seed=seed, threads=threads, workers=workers, **extra)  # fmt: skip
+                         imgsz=imgsz, seed=seed, threads=threads, workers=workers, arch=arch, **extra)  # fmt: skip
     command = " ".join(
-        ["posekit", "train", kind] + (["--crop"] if crop else []) + ["--out", str(out)]
+        ["posekit", "train", kind] + (["--crop"] if crop else []) + (["--arch", arch] if arch != "yolo" else [])
+        + ["--out", str(out)]
         + (["--models", str(models)] if models else [])
         + (["--scenario", scenario] if scenario else []) + (["--backgrounds", str(backgrounds)] if backgrounds else [])
         + [f"--epochs={epochs}", f"--size={size}", f"--seed={seed}",
@@ -88,5 +106,20 @@ def train_cmd(
     if last.get("val_map50") is not None:
         out_console.print(f"validation mAP@0.5 {last['val_map50']:.3f} after {len(result.history)} epochs",
                           highlight=False)  # fmt: skip
+    _print_written(out)
+
+
+def _require_learn() -> None:
+    """Exit with a clear message when torch or onnx (the ``learn`` extra) is missing."""
+    try:
+        import onnx  # noqa: F401
+        import torch  # noqa: F401
+    except ImportError as err:
+        err_console.print(f"error: posekit train needs torch and onnx ({err.name} is missing): install the learn "
+                          "extra, pip install 'posekit[learn]'", highlight=False, markup=False)  # fmt: skip
+        raise typer.Exit(EXIT_INPUT) from err
+
+
+def _print_written(out: Path) -> None:
     for name in ("model.onnx", "model.json", "curve.png"):
         out_console.print(f"wrote {out / name}", highlight=False)

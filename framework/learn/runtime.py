@@ -54,7 +54,7 @@ __all__ = [
 MODEL_ONNX, MODEL_JSON = "model.onnx", "model.json"
 #: Letterbox grey, as Ultralytics pads.
 PAD_VALUE = 114
-_KINDS = ("detector", "keypoints")
+_KINDS = ("detector", "keypoints", "rotation")
 
 
 @dataclass(frozen=True)
@@ -62,7 +62,7 @@ class ModelInfo:
     """What posekit's ``model.json`` says about a model (the parts inference needs).
 
     Attributes:
-        kind: "detector" or "keypoints".
+        kind: "detector", "keypoints" or "rotation".
         input_width, input_height: the network input size, px.
         class_names: name of each class index; class_obj_ids: obj_id of each class index.
         keypoint_names: name of each keypoint (empty for a detector).
@@ -135,7 +135,7 @@ def read_model_json(path: str | os.PathLike[str]) -> ModelInfo:
     if kind == "keypoints" and not kpt_names:
         raise ConfigError(f"{path}: keypoints.names: a keypoint model needs its keypoint names")
     mirror = _mirror(kpts.get("mirror") if isinstance(kpts, dict) else None, len(kpt_names), path)
-    crop = doc.get("crop")
+    crop = doc.get("crop") if kind != "rotation" else None  # a rotation model's crop is its margin (learn.rotation)
     fill = crop.get("fill") if isinstance(crop, dict) else None
     if crop is not None and (not isinstance(fill, (int, float)) or isinstance(fill, bool) or not 0 < fill <= 1):
         raise ConfigError(f"{path}: crop.fill: expected a number in (0, 1], got {fill!r}")

@@ -1,14 +1,17 @@
-"""A toy ONNX model in the YOLOv8-pose layout with known detections, for tests of ONNX keypoint detectors."""
+"""Toy ONNX models for tests: YOLOv8-pose with known detections; a RotationCNN folder with known rotations."""
 
 from __future__ import annotations
 
+import json
+import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from posekit.errors import InputError
 
-__all__ = ["write_toy_pose_model"]
+__all__ = ["write_rotation_folder", "write_toy_pose_model"]
 
 
 def write_toy_pose_model(
@@ -72,3 +75,63 @@ def write_toy_pose_model(
     out = Path(path)
     onnx.save(model, str(out))
     return out
+
+
+def write_rotation_folder(
+    folder: str | os.PathLike[str],
+    *,
+    rotations: np.ndarray,
+    classes: Sequence[tuple[str, int]],
+    size_px: int = 64,
+    margin: float = 1.2,
+) -> Path:
+    """``folder/model.onnx`` + ``model.json`` of kind "rotation" whose output is ``rotations`` for every crop.
+
+    Args:
+        rotations: (C, 3, 3) the nine numbers answered for each class (any 3×3, not only rotations).
+        classes: (name, obj_id) per class index.
+        size_px: the input side S; margin: the crop margin written to model.json.
+
+    Returns:
+        The folder.
+    """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    c = len(classes)
+    table = np.asarray(rotations, dtype=np.float32).reshape(1, c * 9)
+    nodes = [  # (N, 3, S, S) → 0 · mean → (N, 1) + table → (N, C, 9): the output depends on the batch only
+        helper.make_node("ReduceMean", ["images"], ["mean"], axes=[2, 3], keepdims=0),
+        helper.make_node("ReduceMean", ["mean"], ["mean1"], axes=[1], keepdims=1),
+        helper.make_node("Mul", ["mean1", "zero"], ["zeros"]),
+        helper.make_node("Add", ["zeros", "table"], ["flat"]),
+        helper.make_node("Reshape", ["flat", "shape"], ["rotations"]),
+    ]
+    inits = [
+        numpy_helper.from_array(np.zeros((1, 1), np.float32), "zero"),
+        numpy_helper.from_array(table, "table"),
+        numpy_helper.from_array(np.array([-1, c, 9], np.int64), "shape"),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "toy_rotation",
+        [helper.make_tensor_value_info("images", TensorProto.FLOAT, ["N", 3, size_px, size_px])],
+        [helper.make_tensor_value_info("rotations", TensorProto.FLOAT, ["N", c, 9])],
+        initializer=inits,
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    onnx.save(model, str(folder / "model.onnx"))
+    doc = {
+        "format": "posekit-model/1",
+        "kind": "rotation",
+        "input": {"name": "images", "width": size_px, "height": size_px, "scale": 1.0 / 255.0},
+        "output": {"name": "rotations", "shape": ["N", c, 9]},
+        "crop": {"margin": float(margin), "size": size_px},
+        "classes": [{"index": i, "name": n, "obj_id": int(o)} for i, (n, o) in enumerate(classes)],
+    }
+    (folder / "model.json").write_text(json.dumps(doc, indent=2) + "\n")
+    return folder

@@ -14,6 +14,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
+from posekit.geometry.boxes import box_centre_ray, box_depth, half_depth_extent
 from posekit.geometry.frames import gravity_in_camera
 from posekit.stages import Estimator, Models, StageParams
 from posekit.types import Detection, Frame, PoseDiagnostics, PoseHypothesis
@@ -66,7 +67,6 @@ class BBoxCenterEstimator(Estimator):
         intr = frame.intrinsics
         depth = frame.depth
         assert depth is not None
-        height, width = frame.shape
         gravity = gravity_in_camera(frame, p.gravity_cam)
         up = np.eye(3)[_AXES[p.up_axis]]
         side = np.eye(3)[(_AXES[p.up_axis] + 1) % 3]
@@ -77,10 +77,10 @@ class BBoxCenterEstimator(Estimator):
                 continue
             x0, y0, x1, y1 = det.bbox_xyxy
             u, v = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-            z, source = _robust_depth(depth, det.mask, u, v, p.window_px, width, height)
+            z, source = box_depth(depth, det.mask, u, v, p.window_px)
             if z is None:
                 continue
-            ray = np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
+            ray = box_centre_ray(intr, u, v)
             aspect = (y1 - y0) / max(x1 - x0, 1e-9)
             standing = aspect >= p.standing_ratio
             toward_camera = -ray / np.linalg.norm(ray)
@@ -91,7 +91,7 @@ class BBoxCenterEstimator(Estimator):
                 if np.linalg.norm(across) < 1e-9:
                     across = np.array([1.0, 0.0, 0.0])
                 R = rotation_aligning(up, across / np.linalg.norm(across), side, toward_camera)
-            half_extent = 0.5 * float(np.abs(R[2]) @ model.bbox_size) if p.centroid_shift else 0.0
+            half_extent = half_depth_extent(R, model.bbox_size) if p.centroid_shift else 0.0
             center_cam = ray * (z + half_extent)
             cam_from_obj = np.eye(4)
             cam_from_obj[:3, :3] = R
@@ -108,26 +108,3 @@ class BBoxCenterEstimator(Estimator):
                 )
             )
         return out
-
-
-def _robust_depth(
-    depth: np.ndarray, mask: np.ndarray | None, u: float, v: float, w: int, width: int, height: int
-) -> tuple[float | None, str]:
-    """Depth at (u, v): the pixel itself, else the window median, else the mask median.
-
-    With a ``mask`` (H, W) bool, pixels outside it are not on the object and are not used.
-    """
-    col, row = int(np.clip(np.floor(u), 0, width - 1)), int(np.clip(np.floor(v), 0, height - 1))
-    if depth[row, col] > 0 and (mask is None or mask[row, col]):
-        return float(depth[row, col]), "center"
-    rows, cols = slice(max(0, row - w), row + w + 1), slice(max(0, col - w), col + w + 1)
-    patch = depth[rows, cols]
-    usable = patch > 0 if mask is None else (patch > 0) & mask[rows, cols]
-    valid = patch[usable]
-    if valid.size:
-        return float(np.median(valid)), "window"
-    if mask is not None:
-        valid = depth[mask & (depth > 0)]
-        if valid.size:
-            return float(np.median(valid)), "mask"
-    return None, "none"
