@@ -269,6 +269,27 @@ def write_bop_models(folder, info) -> None:
         ({"posekit": {"keypoints": [[1, 2]]}}, "1.posekit.keypoints.0", "expected 3 numbers, got 2"),
         ({"posekit": {"keypoints": [[1, 2, 3]], "keypoint_names": ["a", "b"]}}, "1.posekit.keypoint_names", "2 names"),
         ({"posekit": {"grasp_points": [{"normal": [0, 0, 1]}]}}, "1.posekit.grasp_points.0", "position"),
+        ({"posekit": {"grasp_points": [{"position": [0, 0, 1]}]}}, "1.posekit.grasp_points.0", "'normal'"),
+        (
+            {"posekit": {"grasp_points": [{"position": [0, 0, 1], "normal": [0, 0, 0]}]}},
+            "1.posekit.grasp_points.0.normal",
+            "zero normal",
+        ),
+        (
+            {"posekit": {"grasp_points": [{"position": [0, 0, 1], "normal": [0, 0, 1], "width": 0.03}]}},
+            "1.posekit.grasp_points.0.width",
+            "widths are millimetres",
+        ),
+        (
+            {"posekit": {"grasp_points": [{"position": [0, 0, 1], "normal": [0, 0, 1], "kind": "magnet"}]}},
+            "1.posekit.grasp_points.0.kind",
+            "expected 'parallel' or 'suction', got 'magnet'",
+        ),
+        (
+            {"posekit": {"grasp_points": [{"position": [0, 0, 1], "normal": [0, 0, 1], "closing": [0, 0, 2]}]}},
+            "1.posekit.grasp_points.0.closing",
+            "expected a direction across the normal",
+        ),
     ],
 )
 def test_malformed_models_info_names_path_and_field(tmp_path, entry, field, message):
@@ -469,3 +490,18 @@ def test_detected_symmetries_round_trip_through_models_info(tmp_path):
     assert len(loaded.symmetries_discrete) == 1 and len(loaded.symmetries_continuous) == 1
     np.testing.assert_allclose(loaded.symmetries_discrete[0], discrete[0], atol=1e-12)
     np.testing.assert_allclose(loaded.symmetries_continuous[0]["axis"], continuous[0]["axis"], atol=1e-12)
+
+
+def test_grasp_point_fields_round_trip(tmp_path):
+    entry = {"position": [10.0, 0.0, 15.0], "normal": [0.0, 0.0, 2.0], "width": 30.0, "name": "handle",
+             "kind": "suction", "closing": [0.0, 3.0, 0.0], "vertex": 7}  # fmt: skip
+    write_bop_models(tmp_path / "models", {"1": {"posekit": {"grasp_points": [entry]}}})
+    (point,) = load_models(tmp_path / "models")[1].annotations["grasp_points"]
+    np.testing.assert_allclose(point["position"], [0.01, 0.0, 0.015])
+    np.testing.assert_allclose(point["normal"], [0, 0, 1])  # normalised
+    np.testing.assert_allclose(point["closing"], [0, 1, 0])
+    assert point["width"] == pytest.approx(0.03) and point["name"] == "handle" and point["kind"] == "suction"
+    assert point["vertex"] == 7  # other keys pass through
+    (back,) = compute_models_info(load_models(tmp_path / "models")[1])["posekit"]["grasp_points"]
+    assert back["position"] == pytest.approx([10, 0, 15]) and back["width"] == pytest.approx(30.0)
+    assert back["closing"] == pytest.approx([0, 1, 0]) and back["kind"] == "suction"

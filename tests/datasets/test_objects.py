@@ -139,20 +139,26 @@ def test_brake_plate_dimensions_and_keypoints():
 
 
 @pytest.mark.parametrize("name", PAPER_OBJECTS["001"])
-def test_tool_grasp_point_is_on_the_handle_with_its_normal(name):
+def test_tool_grasp_points_are_on_the_handle_with_their_normals(name):
     tool = get_object(name)
-    (grasp,) = tool.annotations["grasp_points"]
-    pos, normal = np.asarray(grasp["position"]), np.asarray(grasp["normal"])
-    assert np.linalg.norm(normal) == pytest.approx(1.0)
-    assert _distance_to_surface(tool, pos[None])[0] < 5e-4
-    # just outside along the normal is free space, just inside is the solid
+    grasps = tool.annotations["grasp_points"]
+    assert len(grasps) >= 4 and len({g["name"] for g in grasps}) == len(grasps)
+    pos = np.array([g["position"] for g in grasps])
+    normal = np.array([g["normal"] for g in grasps])
+    np.testing.assert_allclose(np.linalg.norm(normal, axis=1), 1.0)
+    assert _distance_to_surface(tool, pos).max() < 5e-4
+    assert all(g["kind"] == "parallel" and 0 < g["width"] < 0.085 for g in grasps)
+    # a ray out along the normal from just outside meets nothing (the pre-grasp approach is free); from
+    # just inside it leaves the solid through the grasped face (rays, not occupancy: the parts overlap)
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
         o3d.core.Tensor(tool.vertices.astype(np.float32)), o3d.core.Tensor(tool.faces.astype(np.uint32))
     )
-    probe = np.array([pos + 0.0015 * normal, pos - 0.0015 * normal], dtype=np.float32)
-    occupancy = scene.compute_occupancy(o3d.core.Tensor(probe)).numpy()
-    assert occupancy.tolist() == [0.0, 1.0]
+    starts = np.concatenate([pos + 0.0015 * normal, pos - 0.0015 * normal])
+    rays = np.concatenate([starts, np.concatenate([normal, normal])], axis=1).astype(np.float32)
+    t_hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    assert np.all(np.isinf(t_hit[: len(grasps)]))
+    np.testing.assert_allclose(t_hit[len(grasps) :], 0.0015, atol=1e-5)
     assert tool.vertex_colors is not None
 
 

@@ -1,13 +1,14 @@
 """BOP ``models_info.json`` entries and model folders, millimetres on disk and metres in memory.
 
 The ``posekit`` key of an entry carries the annotations BOP lacks: ``keypoints`` (K, 3) and
-``keypoint_names``, ``grasp_points`` (``position``, ``normal``, ...), ``reference_images`` (paths
+``keypoint_names``, ``grasp_points`` (``position``, ``normal``, ``width``, ...), ``reference_images`` (paths
 relative to the models folder on disk, absolute once loaded); other keys pass through unchanged.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -16,11 +17,13 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from posekit.datasets.models.bop_json import _number, _numbers, format_bop_json
+from posekit.datasets.models.bop_json import _number, _numbers, _read_json, format_bop_json
 from posekit.errors import DatasetError, InputError
 from posekit.types import ObjectModel, check_rigid
 
 MODELS_INFO = "models_info.json"
+#: The ``format`` value of a grasp-point side file (:func:`read_grasp_file`).
+GRASP_FILE_FORMAT = "posekit.grasp_points"
 _MM = 1000.0  # millimetres per metre
 
 
@@ -49,26 +52,7 @@ def _parse_annotations(raw: Any, *, path: Path, field: str) -> dict[str, Any]:
             )
         out["keypoint_names"] = list(names)
     if "grasp_points" in raw:
-        grasps = raw["grasp_points"]
-        if not isinstance(grasps, list):
-            raise DatasetError(
-                f"expected a list of objects, got {grasps!r:.80}", path=str(path), field=f"{field}.grasp_points"
-            )
-        parsed = []
-        for i, g in enumerate(grasps):
-            where = f"{field}.grasp_points.{i}"
-            if not isinstance(g, Mapping) or "position" not in g:
-                raise DatasetError(f"expected an object with 'position', got {g!r:.80}", path=str(path), field=where)
-            item = dict(g)
-            item["position"] = _numbers(g["position"], 3, path=path, field=f"{where}.position") / _MM
-            if "normal" in g:
-                normal = _numbers(g["normal"], 3, path=path, field=f"{where}.normal")
-                norm = float(np.linalg.norm(normal))
-                if norm < 1e-9:
-                    raise DatasetError("zero normal", path=str(path), field=f"{where}.normal")
-                item["normal"] = normal / norm
-            parsed.append(item)
-        out["grasp_points"] = parsed
+        out["grasp_points"] = _parse_grasp_points(raw["grasp_points"], path=path, field=f"{field}.grasp_points")
     if "reference_images" in raw:
         refs = raw["reference_images"]
         if not isinstance(refs, list) or not all(isinstance(r, str) for r in refs):
@@ -79,19 +63,78 @@ def _parse_annotations(raw: Any, *, path: Path, field: str) -> dict[str, Any]:
     return out
 
 
+def _parse_grasp_points(raw: Any, *, path: Path, field: str) -> list[dict[str, Any]]:
+    """``posekit.grasp_points``: ``position`` (mm → m) and a unit-normalisable ``normal`` each, optional
+    ``width`` (mm → m, the object's width across the fingers), ``name`` and ``kind``; other keys pass through."""
+    if not isinstance(raw, list):
+        raise DatasetError(f"expected a list of objects, got {raw!r:.80}", path=str(path), field=field)
+    parsed = []
+    for i, g in enumerate(raw):
+        where = f"{field}.{i}"
+        if not isinstance(g, Mapping) or "position" not in g or "normal" not in g:
+            raise DatasetError(
+                f"expected an object with 'position' (mm) and 'normal', got {g!r:.80}", path=str(path), field=where
+            )
+        item = dict(g)
+        item["position"] = _numbers(g["position"], 3, path=path, field=f"{where}.position") / _MM
+        normal = _numbers(g["normal"], 3, path=path, field=f"{where}.normal")
+        norm = float(np.linalg.norm(normal))
+        if norm < 1e-9:
+            raise DatasetError(f"zero normal {normal.tolist()}", path=str(path), field=f"{where}.normal")
+        item["normal"] = normal / norm
+        if "width" in g:
+            width_mm = _number(g["width"], path=path, field=f"{where}.width")
+            if width_mm < 0 or 0 < width_mm < 1.0:  # below 1 mm: metres written where mm belong
+                raise DatasetError(
+                    f"expected 0 or a width of at least 1 mm (models_info widths are millimetres), got {width_mm!r}",
+                    path=str(path),
+                    field=f"{where}.width",
+                )
+            item["width"] = width_mm / _MM
+        if "name" in g and not isinstance(g["name"], str):
+            raise DatasetError(f"expected a string, got {g['name']!r:.80}", path=str(path), field=f"{where}.name")
+        if "kind" in g and g["kind"] not in ("parallel", "suction"):
+            raise DatasetError(
+                f"expected 'parallel' or 'suction', got {g['kind']!r:.80}", path=str(path), field=f"{where}.kind"
+            )
+        if "closing" in g:
+            item["closing"] = _closing(g["closing"], item["normal"], path=path, field=f"{where}.closing")
+        parsed.append(item)
+    return parsed
+
+
+def _closing(raw: Any, normal: np.ndarray, *, path: Path, field: str) -> np.ndarray:
+    """(3,) unit finger-closing direction, model frame; it must not lie along the normal (the approach)."""
+    closing = _numbers(raw, 3, path=path, field=field)
+    norm = float(np.linalg.norm(closing))
+    if norm < 1e-9 or abs(closing @ normal) / norm > 0.99:
+        raise DatasetError(
+            f"expected a direction across the normal {normal.tolist()}, got {closing.tolist()}",
+            path=str(path),
+            field=field,
+        )
+    return closing / norm
+
+
+def grasp_points_to_info(points: Any) -> list[dict[str, Any]]:
+    """In-memory grasp points (metres) → their ``models_info`` form (millimetres, plain JSON types)."""
+    return [
+        {
+            **{k: _jsonable(v) for k, v in g.items()},
+            "position": (np.asarray(g["position"], dtype=np.float64) * _MM).tolist(),
+            **({"width": float(g["width"]) * _MM} if "width" in g else {}),
+        }
+        for g in points
+    ]
+
+
 def _annotations_to_info(annotations: Mapping[str, Any], relative_to: Path | None) -> dict[str, Any]:
     """Inverse of :func:`_parse_annotations`: metres → millimetres, arrays → lists."""
     out: dict[str, Any] = {k: _jsonable(v) for k, v in annotations.items()}
     if "keypoints" in annotations:
         out["keypoints"] = (np.asarray(annotations["keypoints"], dtype=np.float64) * _MM).tolist()
     if "grasp_points" in annotations:
-        out["grasp_points"] = [
-            {
-                **{k: _jsonable(v) for k, v in g.items()},
-                "position": (np.asarray(g["position"], dtype=np.float64) * _MM).tolist(),
-            }
-            for g in annotations["grasp_points"]
-        ]
+        out["grasp_points"] = grasp_points_to_info(annotations["grasp_points"])
     if "reference_images" in annotations and relative_to is not None:
         out["reference_images"] = [
             Path(os.path.relpath(Path(r).resolve(), relative_to.resolve())).as_posix()
@@ -230,4 +273,93 @@ def write_models(models: Mapping[int, ObjectModel], out_dir: str | os.PathLike[s
         info[str(model.obj_id)] = compute_models_info(model, relative_to=out)
     info_path = out / MODELS_INFO
     info_path.write_text(format_bop_json(info), encoding="utf-8")
+    return info_path
+
+
+def read_grasp_file(path: str | os.PathLike[str]) -> dict[int, list[dict[str, Any]]]:
+    """Grasp points per obj_id from a side file (``posekit annotate grasp --out``), millimetres → metres.
+
+    The file is JSON: ``{"format": "posekit.grasp_points", "units": "mm", "objects": {"<obj_id>":
+    {"mesh": "<file>", "grasp_points": [entry, ...]}}}``, each entry as in models_info
+    ``posekit.grasp_points``: ``position`` (mm) and ``normal`` (outward), optional ``width`` (mm),
+    ``closing`` (direction), ``name``, ``kind`` and pass-through keys such as ``vertex``.
+
+    Raises:
+        DatasetError: missing or malformed file (path and field named).
+    """
+    path = Path(path)
+    raw = _read_json(path)
+    if not isinstance(raw, Mapping) or raw.get("format") != GRASP_FILE_FORMAT:
+        got = raw.get("format") if isinstance(raw, Mapping) else type(raw).__name__
+        raise DatasetError(f"expected {GRASP_FILE_FORMAT!r}, got {got!r:.80}", path=str(path), field="format")
+    if raw.get("units", "mm") != "mm":
+        raise DatasetError(f"expected 'mm', got {raw['units']!r:.80}", path=str(path), field="units")
+    objects = raw.get("objects")
+    if not isinstance(objects, Mapping):
+        raise DatasetError(f"expected an object keyed by obj_id, got {objects!r:.80}", path=str(path), field="objects")
+    out: dict[int, list[dict[str, Any]]] = {}
+    for key, entry in objects.items():
+        where = f"objects.{key}"
+        if not str(key).isdigit():
+            raise DatasetError(f"expected an integer obj_id key, got {key!r}", path=str(path), field=where)
+        if not isinstance(entry, Mapping) or "grasp_points" not in entry:
+            raise DatasetError(
+                f"expected an object with 'grasp_points', got {entry!r:.80}", path=str(path), field=where
+            )
+        out[int(key)] = _parse_grasp_points(entry["grasp_points"], path=path, field=f"{where}.grasp_points")
+    return out
+
+
+def write_grasp_file(
+    path: str | os.PathLike[str],
+    obj_id: int,
+    points: list[dict[str, Any]],
+    *,
+    mesh: str | None = None,
+    append: bool = False,
+) -> Path:
+    """Set (or with ``append`` extend) ``obj_id``'s grasp points (metres) in a side file; other objects stay.
+
+    See :func:`read_grasp_file` for the format. Returns the path written.
+    """
+    path = Path(path)
+    content: dict[str, Any] = {"format": GRASP_FILE_FORMAT, "units": "mm", "objects": {}}
+    if path.is_file():
+        read_grasp_file(path)  # refuse to extend a file that does not parse
+        content = dict(_read_json(path))
+    objects = dict(content["objects"])
+    entry = dict(objects.get(str(obj_id), {}))
+    kept = list(entry.get("grasp_points", [])) if append else []
+    entry["grasp_points"] = kept + grasp_points_to_info(points)
+    if mesh is not None:
+        entry["mesh"] = mesh
+    objects[str(obj_id)] = entry
+    content["objects"] = objects
+    path.write_text(json.dumps(content, indent=2, sort_keys=True, allow_nan=False) + "\n", encoding="utf-8")
+    return path
+
+
+def write_models_info_grasp_points(
+    models_dir: str | os.PathLike[str], obj_id: int, points: list[dict[str, Any]], *, append: bool = False
+) -> Path:
+    """Set (or with ``append`` extend) ``posekit.grasp_points`` of ``obj_id`` in a models folder's models_info.json.
+
+    Everything else in the file stays as it was. Returns the path written.
+
+    Raises:
+        DatasetError: no models_info.json, malformed, or no entry for ``obj_id``.
+    """
+    info_path = Path(models_dir) / MODELS_INFO
+    info = _read_json(info_path)
+    if not isinstance(info, Mapping) or not isinstance(info.get(str(obj_id)), Mapping):
+        known = sorted(info, key=str) if isinstance(info, Mapping) else []
+        raise DatasetError(f"no entry for obj_id {obj_id} (entries: {known})", path=str(info_path), field=str(obj_id))
+    entry = dict(info[str(obj_id)])
+    annotations = dict(entry.get("posekit") or {})
+    kept = list(annotations.get("grasp_points", [])) if append else []
+    annotations["grasp_points"] = kept + grasp_points_to_info(points)
+    field = f"{obj_id}.posekit.grasp_points"
+    _parse_grasp_points(annotations["grasp_points"], path=info_path, field=field)  # what is written reads back
+    entry["posekit"] = annotations
+    info_path.write_text(format_bop_json({**info, str(obj_id): entry}), encoding="utf-8")
     return info_path

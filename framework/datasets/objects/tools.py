@@ -24,6 +24,11 @@ from posekit.datasets.objects.meshes import (
 from posekit.types import ObjectModel
 
 
+def _handle_point(name: str, position: list[float], normal: list[float], width_m: float) -> dict[str, object]:
+    """A parallel grasp point (design frame, metres) with its outward normal and the width across the fingers."""
+    return {"name": name, "position": position, "normal": normal, "kind": "parallel", "width": width_m}
+
+
 def tool_yellow(obj_id: int = 1) -> ObjectModel:
     """A claw hammer, 330 mm: yellow handle along x, steel head along y with a face and a claw."""
     handle = _transform(trimesh.creation.cylinder(radius=0.015, height=0.27, sections=32), _Z_TO_X, (-0.005, 0, 0))
@@ -35,7 +40,14 @@ def tool_yellow(obj_id: int = 1) -> ObjectModel:
     claw_outline = np.array([[-0.014, 0.0], [0.014, 0.0], [0.006, 0.045], [-0.006, 0.045]])
     claw = _extrude(claw_outline, height=0.022, max_edge=0.005)
     claw = _transform(claw, _rot("z", math.radians(-8)), (0.140, 0.030, 0.0))
-    grasp = [{"position": [-0.06, 0.0, 0.015], "normal": [0.0, 0.0, 1.0], "kind": "parallel", "width": 0.03}]
+    # the round handle from above, below and both sides (lying), and the cap's end (standing on the head)
+    grasp = [
+        _handle_point("handle_top", [-0.06, 0.0, 0.015], [0.0, 0.0, 1.0], 0.03),
+        _handle_point("handle_bottom", [-0.06, 0.0, -0.015], [0.0, 0.0, -1.0], 0.03),
+        _handle_point("handle_side_pos_y", [-0.06, 0.015, 0.0], [0.0, 1.0, 0.0], 0.03),
+        _handle_point("handle_side_neg_y", [-0.06, -0.015, 0.0], [0.0, -1.0, 0.0], 0.03),
+        _handle_point("handle_end", [-0.152, 0.0, 0.0], [-1.0, 0.0, 0.0], 0.032),
+    ]
     return _assemble(
         obj_id,
         "tool_yellow",
@@ -68,7 +80,13 @@ def tool_green(obj_id: int = 1) -> ObjectModel:
     jaw = _transform(_extrude(jaw_outline, height=0.007, max_edge=0.003), _rot("z", math.radians(15)), (0.080, 0, 0))
     ring = _extrude(_circle(0.016, 40), [_circle(0.0075, 12)[::-1]], height=0.009, max_edge=0.003)
     ring = _transform(ring, trans=(-0.085, 0.0, 0.0))
-    grasp = [{"position": [-0.005, 0.0, 0.006], "normal": [0.0, 0.0, 1.0], "kind": "parallel", "width": 0.024}]
+    # the grip's middle from either flat face (lying), and from either edge across its 12 mm thickness (standing)
+    grasp = [
+        _handle_point("grip_top", [-0.005, 0.0, 0.006], [0.0, 0.0, 1.0], 0.024),
+        _handle_point("grip_bottom", [-0.005, 0.0, -0.006], [0.0, 0.0, -1.0], 0.024),
+        _handle_point("grip_edge_pos_y", [-0.005, 0.012, 0.0], [0.0, 1.0, 0.0], 0.012),
+        _handle_point("grip_edge_neg_y", [-0.005, -0.012, 0.0], [0.0, -1.0, 0.0], 0.012),
+    ]
     return _assemble(
         obj_id,
         "tool_green",
@@ -96,14 +114,13 @@ def tool_black(obj_id: int = 1) -> ObjectModel:
     shaft = _transform(trimesh.creation.cylinder(radius=0.003, height=0.100, sections=24), _Z_TO_X, (0.055, 0, 0))
     blade_outline = np.array([[0.0, -0.003], [0.014, -0.0032], [0.014, 0.0032], [0.0, 0.003]])
     blade = _transform(_extrude(blade_outline, height=0.0014, max_edge=0.002), trans=(0.102, 0.0, 0.0))
-    grasp = [
-        {
-            "position": [-0.06, 0.0, 0.016 * math.sqrt(3) / 2],
-            "normal": [0.0, 0.0, 1.0],
-            "kind": "parallel",
-            "width": 0.03,
-        }
-    ]
+    # the middle of each of the handle's six flats (normals at 30° + k·60° about x); fingers across the corners
+    apothem = 0.016 * math.sqrt(3) / 2
+    grasp = []
+    for deg in (90, 270, 30, 150, 210, 330):
+        normal = [0.0, math.cos(math.radians(deg)), math.sin(math.radians(deg))]
+        position = [-0.06, apothem * normal[1], apothem * normal[2]]
+        grasp.append(_handle_point(f"handle_flat_{deg}", position, normal, 0.032))
     return _assemble(
         obj_id,
         "tool_black",
