@@ -9,7 +9,16 @@ from __future__ import annotations
 
 import typer
 
-from posekit.cli import calibrate, data, methods, runs, train  # noqa: F401  (registers the commands)
+from posekit.cli import (  # noqa: F401  (registers the commands)
+    annotate,
+    annotate_grasp,
+    annotate_hull,
+    calibrate,
+    data,
+    methods,
+    runs,
+    train,
+)
 from posekit.cli.app import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, app, err_console, out_console
 from posekit.cli.runs import DEMO_PIPELINES, _print_metrics, _written, pipeline_path
 from posekit.errors import PosekitError

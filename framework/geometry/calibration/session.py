@@ -21,7 +21,7 @@ from posekit.geometry.calibration.hand_eye import (
 from posekit.geometry.calibration.refine import refine_hand_eye
 from posekit.types import CameraIntrinsics
 
-__all__ = ["calibrate_from_images"]
+__all__ = ["calibrate_from_images", "read_gray"]
 
 
 def _match_poses(images: Sequence[Path], robot_poses: Mapping[str, np.ndarray], poses_path: str) -> list[np.ndarray]:
@@ -46,6 +46,15 @@ def _match_poses(images: Sequence[Path], robot_poses: Mapping[str, np.ndarray], 
 
 def _observe(path: Path, board: BoardSpec, intrinsics: CameraIntrinsics) -> BoardObservation | None:
     """The board's corners in one image file, or None when it is not found."""
+    return detect_board(read_gray(path, intrinsics), board, name=path.name)
+
+
+def read_gray(path: Path, intrinsics: CameraIntrinsics) -> np.ndarray:
+    """(H, W) uint8 grey image of ``path``, checked against the camera's size.
+
+    Raises:
+        DatasetError: unreadable, or another size than ``intrinsics`` (the file named).
+    """
     image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if image is None:
         raise DatasetError("cannot read the image", path=str(path))
@@ -55,7 +64,7 @@ def _observe(path: Path, board: BoardSpec, intrinsics: CameraIntrinsics) -> Boar
             f"{intrinsics.width}×{intrinsics.height}",
             path=str(path),
         )
-    return detect_board(image, board, name=path.name)
+    return image
 
 
 def calibrate_from_images(
