@@ -114,9 +114,30 @@ methods:
     requires: [mesh]
     summary: Suction or magnetic cup on the top face above the volume centroid, approaching along the face normal with a pre-grasp offset.
 
+  - name: graspers.model_points
+    stage: grasper
+    entry: posekit.plugins.graspers.model_points:ModelPointsGrasper
+    paper: "001"
+    requires: [mesh]
+    summary: Grasp points and normals annotated on the model, moved by the pose; pre-grasp 10 cm out along the normal, most vertical reachable first.
+
   - name: detectors.yolo_onnx
     stage: detector
     entry: posekit.plugins.detectors.yolo_onnx:YoloOnnxDetector
     paper: "000"
     requires: [rgb]
     summary: YOLOv8-layout ONNX detector (posekit train or an Ultralytics export) through onnxruntime - letterbox, decode, class-aware NMS, class map from model.json.
+
+  - name: detectors.ssd_onnx
+    stage: detector
+    entry: posekit.plugins.detectors.ssd_onnx:SsdOnnxDetector
+    paper: "001"
+    requires: [rgb]
+    summary: SSD-layout ONNX detector (posekit train --arch ssd, or boxes + scores exports, decoded or with priors) through onnxruntime - resize, decode, class-wise NMS.
+
+  - name: estimators.rotation_cnn
+    stage: estimator
+    entry: posekit.plugins.estimators.rotation_cnn:RotationCNNEstimator
+    paper: "001"
+    requires: [rgb, depth, mesh]
+    summary: RotationCNN (5 conv + 3 FC) regresses the rotation from the box crop, SVD-projected; position from the box centre and depth.

@@ -34,6 +34,10 @@ from posekit.types import Frame, ObjectModel, PoseDiagnostics, PoseHypothesis
 __all__ = ["MultiStartICP", "MultiStartParams", "fibonacci_rotations", "select_start", "start_poses"]
 
 
+#: 180° turns about the object's x, y and z axes (``starts: flips``), applied on the right of the seed.
+_FLIPS = np.stack([np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])])
+
+
 class MultiStartParams(StageParams):
     """Parameters of the multi-start (paper 000 §III-B and §IV-B)."""
 
@@ -42,9 +46,10 @@ class MultiStartParams(StageParams):
         description="registry name of the refiner run from every start; paper 000: refiners.projective_icp",
     )
     base_params: dict[str, Any] = Field(default_factory=dict, description="params of the base refiner")
-    starts: Literal["fibonacci", "random"] = Field(
+    starts: Literal["fibonacci", "random", "flips"] = Field(
         "fibonacci",
-        description="start orientations: Fibonacci lattice of eq. (4)–(5) or random; paper 000 §IV-B: fibonacci",
+        description="start orientations: Fibonacci lattice of eq. (4)–(5), random, or the seed turned 180° about "
+        "each model axis (flips); paper 000 §IV-B: fibonacci",
     )
     n: int = Field(24, ge=1, le=1000, description="number of directions N; paper 000 §IV-B: 24")
     roll_samples: int = Field(
@@ -213,13 +218,21 @@ class MultiStartICP(Refiner):
 
     # -- starts -------------------------------------------------------------------------------
 
-    def start_rotations(self, model: ObjectModel, frame: Frame, index: int) -> np.ndarray:
-        """(S, 3, 3) start rotations for hypothesis ``index`` of ``frame``.
+    def start_rotations(
+        self, model: ObjectModel, frame: Frame, index: int, seed_rotation: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(S, 3, 3) start rotations for hypothesis ``index`` of ``frame``, whose rotation is ``seed_rotation`` (3, 3).
 
         Fibonacci starts depend only on the seed (the roll offsets); random starts on the seed,
-        the frame id and the hypothesis index (``self.rng(frame, index)``).
+        the frame id and the hypothesis index (``self.rng(frame, index)``); flips on the hypothesis:
+        its rotation turned 180° about the model's x, y and z axes (the look-alike poses of a flat or
+        elongated part that a learned rotation confuses, posekit's addition for paper 001's RotationCNN).
         """
         p: MultiStartParams = self.params  # type: ignore[assignment]
+        if p.starts == "flips":
+            if seed_rotation is None:
+                raise InputError("starts: flips turns the hypothesis' rotation: give seed_rotation")
+            return np.asarray(seed_rotation) @ _FLIPS
         symmetric_axis = model.symmetries_continuous[0]["axis"] if model.symmetries_continuous else None
         if p.starts == "random":
             count = p.n if symmetric_axis is not None else p.n * p.roll_samples
@@ -278,7 +291,8 @@ class MultiStartICP(Refiner):
         scene = base.scene_for(frame, model, init, hyp)
         if scene is None:
             return unchanged_hypothesis(hyp, "the model's window is outside the image or behind the camera")
-        starts = start_poses(hyp.cam_from_obj, self.start_rotations(model, frame, index), model.center)
+        starts = start_poses(hyp.cam_from_obj, self.start_rotations(model, frame, index, hyp.cam_from_obj[:3, :3]),
+                             model.center)  # fmt: skip
         run = functools.partial(projective_icp_batch, scene, None, None, pts, nrm, params=icp, model=model)
         if p.speculative:  # the single start rides along with the starts; its result is the same
             res, idx, iters_all = self._coarse_to_fine(run, np.concatenate([init, starts]), protect_first=True)
@@ -380,7 +394,8 @@ class MultiStartICP(Refiner):
                 hyp, single[0].cam_from_obj, e0, r0, s_iters, s_conv is not False, True,
                 e_single=e0, start_index=-1, n_starts=0,
             )  # fmt: skip
-        starts = start_poses(hyp.cam_from_obj, self.start_rotations(model, frame, index), model.center)
+        starts = start_poses(hyp.cam_from_obj, self.start_rotations(model, frame, index, hyp.cam_from_obj[:3, :3]),
+                             model.center)  # fmt: skip
         start_hyps = [hyp.with_pose(s) for s in starts]
         refined = self.base.refine(frame=frame, hypotheses=start_hyps, models=models)
         if len(refined) != len(start_hyps):

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from posekit.errors import ConfigError
+from posekit.errors import ConfigError, InputError
 from posekit.geometry.camera import depth_pyramid, depth_to_point_map
 from posekit.geometry.normals import normals_from_point_map
 from posekit.geometry.render import render_scene
@@ -285,6 +285,20 @@ def test_random_starts_are_seeded() -> None:
     np.testing.assert_array_equal(a, MultiStartICP({"starts": "random", "n": 6, "roll_samples": 1}, seed=3)
                                   .start_rotations(MODEL, CLEAN.frame, 0))  # fmt: skip
     assert not np.allclose(a, ms.start_rotations(MODEL, CLEAN.frame, 1))  # another hypothesis, other starts
+
+
+def test_flip_starts_turn_the_seed_about_the_model_axes_and_recover_a_flipped_seed() -> None:
+    ms = MultiStartICP({"starts": "flips", "delta_e": 0.0})
+    seed = GT.copy()
+    seed[:3, :3] = GT[:3, :3] @ np.diag([-1.0, 1.0, -1.0])  # the L-part turned over about its own y axis
+    rots = ms.start_rotations(MODEL, CLEAN.frame, 0, seed[:3, :3])
+    assert rots.shape == (3, 3, 3)
+    np.testing.assert_allclose(rotation_angle_deg(rots, np.broadcast_to(seed[:3, :3], (3, 3, 3))), 180.0, atol=1e-9)
+    np.testing.assert_allclose(rots[1], GT[:3, :3], atol=1e-12)  # y again: back to the truth
+    (out,) = ms.refine(frame=CLEAN.frame, hypotheses=_hyps(CLEAN, [seed]), models={1: MODEL})
+    assert _errors(out.cam_from_obj)[1] < 1.0 and out.diagnostics.extra["n_starts"] == 3
+    with pytest.raises(InputError, match="seed_rotation"):
+        ms.start_rotations(MODEL, CLEAN.frame, 0)
 
 
 def test_start_poses_keep_the_model_centre() -> None:
