@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from posekit.cli.app import EXIT_INPUT, app, err_console, out_console
+from posekit.errors import ConfigError
 
 # ---------------------------------------------------------------------------------------------
 # train
@@ -24,6 +25,10 @@ _SSD_RECIPE = {"epochs": 30, "imgsz": 384}
 #: the heatmap keypoint head (its terms weighted up: the boxes of centred crops teach the network
 #: little), its aggregated keypoints trained with the L1 term, 8 images per step.
 _CROP_RECIPE = {"epochs": 24, "imgsz": 256, "batch": 8, "fill": (0.5, 0.7), "kpt_l1": 10.0, "heat": 10.0}
+
+
+#: What ``posekit train`` trains.
+TRAIN_KINDS = ("detector", "keypoints", "rotation")
 
 
 @app.command("train")
@@ -71,6 +76,8 @@ def train_cmd(
 ) -> None:
     """Train a detector, keypoint or rotation model from meshes on the CPU; write model.onnx + model.json."""
     _require_learn()
+    if kind not in TRAIN_KINDS:
+        raise ConfigError(f"expected one of {list(TRAIN_KINDS)}, got {kind!r}", field="kind")
     if kind == "rotation":
         from posekit.cli.train_rotation import run_rotation_training
 

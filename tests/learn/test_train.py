@@ -157,8 +157,8 @@ def test_cli_train_without_torch_says_to_install_the_learn_extra(monkeypatch, ca
 def test_cli_train_rejects_a_bad_kind_and_no_models(capsys, tmp_path: Path) -> None:
     from posekit.cli import main
 
-    assert main(["train", "rotation", "--scenario", "retail-fallen", "--out", str(tmp_path)]) == 2
-    assert "kind: expected one of ['detector', 'keypoints']" in capsys.readouterr().err
+    assert main(["train", "segmenter", "--scenario", "retail-fallen", "--out", str(tmp_path)]) == 2
+    assert "kind: expected one of ['detector', 'keypoints', 'rotation'], got 'segmenter'" in capsys.readouterr().err
     assert main(["train", "detector", "--out", str(tmp_path)]) == 2
     assert "give --models" in capsys.readouterr().err
 
