@@ -21,8 +21,7 @@ import numpy as np
 
 from posekit.errors import ConfigError, DatasetError, InputError
 from posekit.geometry import visual_hull as vh
-from posekit.geometry.calibration import BoardSpec, board_pose, detect_board
-from posekit.geometry.calibration.session import read_gray
+from posekit.geometry.calibration import BoardSpec, board_pose, detect_board, read_gray
 from posekit.types import CameraIntrinsics
 
 __all__ = [

@@ -75,9 +75,7 @@ def train_cmd(
     ] = "full",
 ) -> None:
     """Train a detector, keypoint or rotation model from meshes on the CPU; write model.onnx + model.json."""
-    _require_learn()
-    if kind not in TRAIN_KINDS:
-        raise ConfigError(f"expected one of {list(TRAIN_KINDS)}, got {kind!r}", field="kind")
+    _require_learn(kind)
     if kind == "rotation":
         from posekit.cli.train_rotation import run_rotation_training
 
@@ -116,8 +114,10 @@ def train_cmd(
     _print_written(out)
 
 
-def _require_learn() -> None:
-    """Exit with a clear message when torch or onnx (the ``learn`` extra) is missing."""
+def _require_learn(kind: str) -> None:
+    """Refuse an unknown ``kind``; exit with a clear message when torch or onnx (the ``learn`` extra) is missing."""
+    if kind not in TRAIN_KINDS:
+        raise ConfigError(f"expected one of {list(TRAIN_KINDS)}, got {kind!r}", field="kind")
     try:
         import onnx  # noqa: F401
         import torch  # noqa: F401

@@ -48,8 +48,8 @@ class MultiStartParams(StageParams):
     base_params: dict[str, Any] = Field(default_factory=dict, description="params of the base refiner")
     starts: Literal["fibonacci", "random", "flips"] = Field(
         "fibonacci",
-        description="start orientations: Fibonacci lattice of eq. (4)–(5), random, or the seed turned 180° about "
-        "each model axis (flips); paper 000 §IV-B: fibonacci",
+        description="starts: Fibonacci lattice of eq. (4)–(5), random, or flips (the seed turned 180° about each "
+        "model axis)",
     )
     n: int = Field(24, ge=1, le=1000, description="number of directions N; paper 000 §IV-B: 24")
     roll_samples: int = Field(

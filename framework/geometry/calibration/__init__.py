@@ -35,7 +35,7 @@ from posekit.geometry.calibration.hand_eye import (
     calibrate_hand_eye,
 )
 from posekit.geometry.calibration.refine import refine_hand_eye
-from posekit.geometry.calibration.session import calibrate_from_images
+from posekit.geometry.calibration.session import calibrate_from_images, read_gray
 from posekit.geometry.calibration.simulate import render_board_image, simulate_views
 
 __all__ = [
@@ -56,6 +56,7 @@ __all__ = [
     "detect_board",
     "list_images",
     "read_extrinsics_json",
+    "read_gray",
     "read_intrinsics",
     "read_robot_poses",
     "refine_hand_eye",
