@@ -213,7 +213,6 @@ def ablation(work: Path, items: list[tuple], models: dict, crops: int, epochs: i
     """Train the Table II variants with the reduced recipe and score each on tool_yellow."""
     from posekit.cli.train_rotation import run_rotation_training
 
-    yellow = [(f, g) for f, g in items if models[g.obj_id].name == "tool_yellow"]
     pre = work / "pretrain"
     t0 = time.perf_counter()
     run_rotation_training(out=pre, models=None, scenario="tools-table", epochs=epochs, seed=0, resume=False, batch=None,
@@ -225,7 +224,7 @@ def ablation(work: Path, items: list[tuple], models: dict, crops: int, epochs: i
         run_rotation_training(out=out, models=None, scenario="tools-table", epochs=epochs, seed=0, resume=False,
                               batch=None, crops=crops, workers=2, init=pre / "checkpoint.pt" if pretrained else None,
                               pretrain=False, variant=variant)  # fmt: skip
-        errs = cnn_errors(out, yellow, models).get("tool_yellow", [])
+        errs = cnn_errors(out, items, models)["tool_yellow"]  # the dataset's models are unnamed: by class name
         rows[key] = {"label": label, "mean_deg": float(np.mean(errs)), "median_deg": float(np.median(errs)),
                      "n": len(errs), "minutes": (time.perf_counter() - t0) / 60}  # fmt: skip
         print(f"ablation {key}: {rows[key]['mean_deg']:.1f} deg mean on tool_yellow", flush=True)
@@ -326,8 +325,8 @@ def main() -> None:
     ap.add_argument("--icp-per-angle", type=int, default=30, help="instances per angle of the ICP curve")
     ap.add_argument("--no-pipelines", action="store_true", help="skip the pipelines (Table I, ICP and timings only)")
     ap.add_argument("--ablation", action="store_true", help="also train and score the Table II variants")
-    ap.add_argument("--ablation-crops", type=int, default=4000)
-    ap.add_argument("--ablation-epochs", type=int, default=12)
+    ap.add_argument("--ablation-crops", type=int, default=8000, help="training crops of each Table II run")
+    ap.add_argument("--ablation-epochs", type=int, default=16, help="epochs of each Table II run")
     ap.add_argument("--report-only", action="store_true", help="rewrite the tables from the stored JSON")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
