@@ -78,6 +78,7 @@ def cnn_errors(model_dir: Path, items: list[tuple], models: dict) -> dict[str, l
     session = RotationSession(model_dir, threads=1)
     class_of = {o: k for k, o in enumerate(session.info.class_obj_ids)}
     names = dict(zip(session.info.class_obj_ids, session.info.class_names, strict=True))
+    syms = {o: symmetry_transforms(models[o]) for o in class_of if o in models}
     out: dict[str, list[float]] = {}
     for frame, g in items:
         if g.obj_id not in class_of:
@@ -85,8 +86,7 @@ def cnn_errors(model_dir: Path, items: list[tuple], models: dict) -> dict[str, l
         crop, R_ray = box_crop(frame.rgb, frame.intrinsics.K, g.bbox_visib_xyxy, size_px=session.size_px,
                                margin=session.margin)  # fmt: skip
         R = camera_rotation(session.predict(crop[None], np.array([class_of[g.obj_id]]))[0], R_ray)
-        model = models[g.obj_id]
-        err = float(re_deg(R, g.cam_from_obj[:3, :3], symmetry_transforms(model)))
+        err = float(re_deg(R, g.cam_from_obj[:3, :3], syms[g.obj_id]))
         out.setdefault(names[g.obj_id], []).append(err)
         rolled = g.cam_from_obj[:3, :3] @ _ROLLS  # the truth turned about the tool's long (x) axis
         out.setdefault(f"{names[g.obj_id]} (mod roll)", []).append(float(np.min(re_deg(R, rolled))))
@@ -162,6 +162,7 @@ def icp_curve(items: list[tuple], models: dict, seed: int, per_angle: int) -> di
     registry = get_registry()
     refiners = {k: registry.build(name, params) for k, (name, params) in ICP_REFINERS.items()}
     picks = [items[i] for i in rng.choice(len(items), size=min(per_angle, len(items)), replace=False)]
+    syms = {o: symmetry_transforms(m) for o, m in models.items()}
     out: dict[str, dict[str, float]] = {k: {} for k in refiners}
     times: dict[str, list[float]] = {k: [] for k in refiners}
     for angle in ICP_ANGLES_DEG:
@@ -181,7 +182,7 @@ def icp_curve(items: list[tuple], models: dict, seed: int, per_angle: int) -> di
                 (res,) = refiner.refine(frame=frame, hypotheses=[hyp], models={g.obj_id: model})
                 times[k].append(1e3 * (time.perf_counter() - t0))
                 T = res.cam_from_obj
-                re = float(re_deg(T[:3, :3], g.cam_from_obj[:3, :3], symmetry_transforms(model)))
+                re = float(re_deg(T[:3, :3], g.cam_from_obj[:3, :3], syms[g.obj_id]))
                 te = float(np.linalg.norm(T[:3, 3] - g.cam_from_obj[:3, 3]))
                 hits[k] += re < CONVERGED_DEG and te < CONVERGED_M
         for k in refiners:

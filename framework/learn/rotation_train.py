@@ -26,9 +26,10 @@ from torch import nn
 from torch.nn import functional as nnf
 
 from posekit.errors import ConfigError
-from posekit.learn.export import OPSET, posekit_version
+from posekit.learn.export import OPSET, _sha256, posekit_version
 from posekit.learn.rotation_data import RotationDataConfig, RotationSampler
 from posekit.learn.runtime import MODEL_JSON
+from posekit.learn.train import _difference
 from posekit.metrics.symmetry import symmetry_transforms
 from posekit.types import ObjectModel
 
@@ -293,11 +294,11 @@ class RotationTrainer:
             raise ConfigError(f"{self.checkpoint_path}: no checkpoint to resume from", field="resume")
         state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=False)
         ours = asdict(self.cfg)
+        theirs = state["config"]
         same = (k for k in ours if k not in ("workers", "threads"))  # epochs too: the schedule spans them
-        diff = {k: (state["config"].get(k), ours[k]) for k in same if state["config"].get(k) != ours[k]}
+        diff = [_difference(k, theirs.get(k), ours[k]) for k in same if theirs.get(k) != ours[k]]
         if diff:
-            key, (theirs, now) = next(iter(diff.items()))
-            raise ConfigError(f"{self.checkpoint_path}: {key}: checkpoint {theirs!r}, now {now!r}", field="resume")
+            raise ConfigError(f"{self.checkpoint_path}: {'; '.join(diff)}", field="resume")
         self.net.load_state_dict(state["net"])
         self.opt.load_state_dict(state["opt"])
         self.sched.load_state_dict(state["sched"])
@@ -401,8 +402,6 @@ def write_rotation_json(
     metrics: dict[str, Any],
 ) -> Path:
     """``folder/model.json`` (kind "rotation") describing ``folder/model.onnx``."""
-    import hashlib
-
     onnx_path = folder / "model.onnx"
     s = net.size_px
     doc = {
@@ -432,7 +431,7 @@ def write_rotation_json(
             "side = margin x the box's longest side",
         },
         "classes": [{"index": i, "name": str(n), "obj_id": int(o)} for i, (n, o) in enumerate(classes)],
-        "onnx": {"file": onnx_path.name, "opset": OPSET, "sha256": hashlib.sha256(onnx_path.read_bytes()).hexdigest()},
+        "onnx": {"file": onnx_path.name, "opset": OPSET, "sha256": _sha256(onnx_path)},
         "training": training,
         "metrics": metrics,
         "posekit_version": posekit_version(),
