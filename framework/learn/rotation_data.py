@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
-from posekit.datasets.synth.resting import resting_poses
+from posekit.datasets.synth.resting import choose_resting_pose, resting_poses
 from posekit.datasets.textures import TEXTURES, sensor_rgb
 from posekit.errors import InputError
 from posekit.geometry.render import ModelRenderer
@@ -89,15 +89,14 @@ def resting_rotation(
 ) -> tuple[np.ndarray, float]:
     """(cam_from_obj rotation (3, 3), distance m) of a random view of ``model`` at rest.
 
-    A resting pose of one of ``config.poses``' kinds (by weight, then by its drop probability), a
+    A resting pose drawn as the synthetic scenes draw them (a kind by ``config.poses``' weight, then a
+    pose of that kind, :func:`~posekit.datasets.synth.resting.choose_resting_pose`), a
     uniform turn about the vertical, a camera at ``elevation_deg`` above the support and ``roll_deg``
     about its axis, looking at the object's centre.
     """
-    rests = [r for r in resting_poses(model) if config.poses.get(r.kind, 0.0) > 0]
-    if not rests:
+    if not any(config.poses.get(r.kind, 0.0) > 0 for r in resting_poses(model)):
         raise InputError(f"model {model.obj_id} ({model.name}): no resting pose of the kinds {sorted(config.poses)}")
-    weights = np.array([config.poses[r.kind] * r.probability for r in rests])
-    rest = rests[int(rng.choice(len(rests), p=weights / weights.sum()))]
+    rest = choose_resting_pose(model, rng, config.poses)
     yaw = rng.uniform(0.0, 2.0 * math.pi)
     c, s = math.cos(yaw), math.sin(yaw)
     world_from_obj = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ rest.rotation
@@ -128,8 +127,11 @@ class RotationCrop:
 class RotationSampler:
     """Seeded training crops of ``models`` (class index = position in the sequence).
 
-    Sample ``i`` depends only on ``(seed, i)``, so a resumed run sees the same data.
+    Sample ``i`` depends only on ``(seed, i)``, so a resumed run sees the same data. ``VERSION``
+    changes whenever the same ``(config, seed, i)`` starts giving a different crop.
     """
+
+    VERSION = 2
 
     def __init__(self, models: Sequence[ObjectModel], config: RotationDataConfig, seed: int) -> None:
         if not models:

@@ -161,8 +161,9 @@ def _cached_crops(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`render_crops`, stored in ``folder/name`` (reused when the settings match)."""
     path = folder / f"{name}.npz"
-    key = json.dumps({"data": sampler.config.model_dump(), "seed": sampler.seed, "start": start, "count": count,
-                      "models": [m.name for m in sampler.models]}, sort_keys=True)  # fmt: skip
+    settings = {"data": sampler.config.model_dump(), "seed": sampler.seed, "start": start, "count": count,
+                "models": [m.name for m in sampler.models], "sampler": sampler.VERSION}  # fmt: skip
+    key = json.dumps(settings, sort_keys=True)
     if path.is_file():
         stored = np.load(path)
         if str(stored["key"]) == key:

@@ -252,6 +252,28 @@ def test_resting_poses_of_a_box_and_a_cup():
         np.testing.assert_allclose(p.rotation @ p.rotation.T, np.eye(3), atol=1e-9)
 
 
+def test_kinds_are_chosen_by_weight_whatever_their_drop_probability():
+    # the screwdriver stands on its handle end with drop probability ~0.015: the scenes and the
+    # RotationCNN's training crops must still stand it up as often as the kind weights say
+    from posekit.datasets.synth.resting import choose_resting_pose
+    from posekit.learn.rotation_data import RotationDataConfig, resting_rotation
+
+    tool = get_object("tool_black")
+    assert sum(p.probability for p in resting_poses(tool) if p.kind == "standing") < 0.05
+    rng = np.random.default_rng(0)
+    kinds = [choose_resting_pose(tool, rng, {"standing": 0.25, "lying": 0.75}).kind for _ in range(2000)]
+    assert kinds.count("standing") / len(kinds) == pytest.approx(0.25, abs=0.03)
+    assert "upside_down" not in kinds
+    up = np.array(tool.annotations["up_axis"])
+    # the crops' camera has a horizontal x axis (roll <= 8°): a standing tool's up axis is across it
+    # (|x| < 0.15); a lying tool's, horizontal at a uniform yaw, is so 2·asin(0.15)/π ≈ 9.6 % of the time
+    config, across = RotationDataConfig(), []
+    for _ in range(1000):
+        rot, _ = resting_rotation(tool, config, rng)
+        across.append(abs((rot @ up)[0]) < 0.15)
+    assert np.mean(across) == pytest.approx(0.25 + 0.75 * 0.096, abs=0.05)
+
+
 def test_masks_and_visib_fract_under_occlusion(tmp_path):
     out = generate("chair-parts", tmp_path / "occ", frames=3, seed=3, occlusion=1.0, noise=0, width=WIDTH)
     ds = BopDataset(out)

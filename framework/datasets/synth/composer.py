@@ -15,7 +15,7 @@ import trimesh
 
 from posekit.datasets.models import sample_points
 from posekit.datasets.synth.camera import _orbit_camera
-from posekit.datasets.synth.resting import _circles_overlap, footprint_circles, resting_poses
+from posekit.datasets.synth.resting import _circles_overlap, choose_resting_pose, footprint_circles
 from posekit.datasets.synth.scene import FrameSetup, Placement, PoseWeights, SceneContext, SceneLayout, Support, Surface
 from posekit.datasets.textures import Light
 from posekit.geometry import se3
@@ -105,25 +105,9 @@ def _mesh_model(
 
 
 def _rest(model: ObjectModel, rng: np.random.Generator, weights: PoseWeights) -> np.ndarray:
-    """A random ``support_from_obj`` (4, 4) resting on z = 0: a stable pose of a chosen kind, a random yaw.
-
-    ``weights`` maps "standing", "lying", "upside_down" (or "any") to how often to choose that
-    kind; within a kind, poses are drawn in proportion to their squared probability, which
-    favours the obvious rest (a board on its face) over marginal ones (on its edge).
-    """
-    poses = resting_poses(model)
-    if "any" in weights:
-        cands = list(poses)
-    else:
-        kinds = [k for k in weights if weights[k] > 0 and any(p.kind == k for p in poses)]
-        if kinds:
-            w = np.array([weights[k] for k in kinds])
-            kind = kinds[int(rng.choice(len(kinds), p=w / w.sum()))]
-            cands = [p for p in poses if p.kind == kind]
-        else:
-            cands = list(poses)
-    probs = np.array([p.probability for p in cands]) ** 2
-    pose = cands[int(rng.choice(len(cands), p=probs / probs.sum()))]
+    """A random ``support_from_obj`` (4, 4) resting on z = 0: a stable pose of a chosen kind
+    (:func:`~posekit.datasets.synth.resting.choose_resting_pose`), a random yaw."""
+    pose = choose_resting_pose(model, rng, weights)
     rot = se3.from_euler_xyz([0.0, 0.0, rng.uniform(0, 2 * math.pi)]) @ pose.rotation
     out = np.eye(4)
     out[:3, :3] = rot

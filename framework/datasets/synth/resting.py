@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import weakref
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,6 +144,29 @@ def resting_poses(model: ObjectModel) -> tuple[RestingPose, ...]:
     result = tuple(poses)
     _POSE_CACHE[model] = result
     return result
+
+
+def choose_resting_pose(model: ObjectModel, rng: np.random.Generator, weights: Mapping[str, float]) -> RestingPose:
+    """A random resting pose of ``model``: first a kind, then a pose of that kind.
+
+    ``weights`` maps "standing", "lying", "upside_down" (or "any", all poses alike) to how often
+    that kind is chosen among the kinds the model has. Within the kind, poses are drawn in
+    proportion to their squared probability, which favours the obvious rest (a board on its face)
+    over marginal ones (on its edge). Kinds the model lacks are skipped; with none left, any pose.
+    """
+    poses = resting_poses(model)
+    if "any" in weights:
+        cands = list(poses)
+    else:
+        kinds = [k for k in weights if weights[k] > 0 and any(p.kind == k for p in poses)]
+        if kinds:
+            w = np.array([weights[k] for k in kinds])
+            kind = kinds[int(rng.choice(len(kinds), p=w / w.sum()))]
+            cands = [p for p in poses if p.kind == kind]
+        else:
+            cands = list(poses)
+    probs = np.array([p.probability for p in cands]) ** 2
+    return cands[int(rng.choice(len(cands), p=probs / probs.sum()))]
 
 
 def footprint_circles(points_xy: np.ndarray, *, max_circles: int = 8) -> np.ndarray:
