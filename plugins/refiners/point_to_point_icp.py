@@ -1,8 +1,9 @@
 """Point-to-point ICP of Besl and McKay (1992), the classic baseline (paper 001 §III-B reuses it).
 
-Each iteration pairs every model sample facing the camera with its nearest scene point of the
-detection region (``cKDTree``), drops pairs beyond ``max_correspondence_m`` and solves the rigid
-transform in closed form (Kabsch / Umeyama by SVD, :func:`posekit.registration.kabsch_batch`).
+Each iteration pairs every scene point of the detection region (Besl–McKay's data shape) with
+its nearest model sample facing the camera (a ``cKDTree`` of the samples in the object frame, built
+once per model), drops pairs beyond ``max_correspondence_m`` and solves the rigid transform in
+closed form (Kabsch / Umeyama by SVD, :func:`posekit.registration.kabsch_batch`).
 Fits are scored by the projective e of paper 000 eq. (3) like every ICP refiner; notes in
 ``docs/methods/000.md``.
 """
@@ -52,7 +53,7 @@ class PointToPointICP(Refiner):
     Diagnostics: ``fit_error`` / ``inlier_ratio`` = the projective e and inlier ratio of paper 000
     eq. (3) at the result (the yardstick shared with the other ICP refiners); ``iterations``;
     ``converged`` (the MSE change fell below ``tolerance`` and the inlier guard passed);
-    ``extra``: ``rmse_m`` and ``fitness`` (paired fraction of the visible samples), ``region``.
+    ``extra``: ``rmse_m`` and ``fitness`` (paired fraction of the scene points), ``region``.
     """
 
     Params = PointToPointParams
@@ -62,6 +63,7 @@ class PointToPointICP(Refiner):
         super().__init__(params, seed=seed)
         self._samples = ModelSampleCache(self.seed, self.params.n_model_points)
         self.score_params = ProjectiveIcpSettings()
+        self._trees: dict[int, tuple[np.ndarray, cKDTree]] = {}
 
     def refine(self, *, frame: Frame, hypotheses: list[PoseHypothesis], models: Models) -> list[PoseHypothesis]:
         p: PointToPointParams = self.params  # type: ignore[assignment]
@@ -90,7 +92,7 @@ class PointToPointICP(Refiner):
         self, scene: np.ndarray, pts: np.ndarray, nrm: np.ndarray, poses: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         p: PointToPointParams = self.params  # type: ignore[assignment]
-        tree = cKDTree(scene)
+        tree = self._tree(pts)
         b = len(poses)
         poses = poses.copy()
         iters = np.zeros(b, int)
@@ -99,21 +101,19 @@ class PointToPointICP(Refiner):
         rmse = np.full(b, np.inf)
         fitness = np.zeros(b)
         active = np.arange(b)
+        target = np.broadcast_to(scene, (b, *scene.shape))
         for _ in range(p.max_iterations):
             if len(active) == 0:
                 break
             rot, trans = poses[active, :3, :3], poses[active, :3, 3]
-            P, visible, dist, pair, nn = closest_pairs(
-                tree, pts, nrm, rot, trans, p.max_correspondence_m, p.cull_back_faces
-            )
-            target = scene[np.where(pair, nn, 0)]
-            dR, dt = kabsch_batch(P, target, pair.astype(np.float64))
-            poses[active, :3, :3] = np.matmul(dR, rot)
-            poses[active, :3, 3] = np.einsum("bij,bj->bi", dR, trans) + dt
+            dist, pair, nn = closest_model_points(tree, nrm, scene, rot, trans, p.max_correspondence_m,
+                                                  p.cull_back_faces)  # fmt: skip
+            new_rot, new_trans = kabsch_batch(pts[nn], target[: len(active)], pair.astype(np.float64))
+            poses[active, :3, :3], poses[active, :3, 3] = new_rot, new_trans
             count = pair.sum(axis=1)
             mse = np.where(count > 0, np.where(pair, dist**2, 0.0).sum(axis=1) / np.maximum(count, 1), np.inf)
             rmse[active] = np.sqrt(mse)
-            fitness[active] = count / np.maximum(visible.sum(axis=1), 1)
+            fitness[active] = count / len(scene)
             iters[active] += 1
             done = (np.abs(prev[active] - mse) < p.tolerance) | (count < 3)
             conv[active[done & (count >= 3)]] = True
@@ -121,38 +121,55 @@ class PointToPointICP(Refiner):
             active = active[~done]
         return poses, iters, conv, rmse, fitness
 
+    def _tree(self, pts: np.ndarray) -> cKDTree:
+        """The tree of a model's samples (object frame), built once per sample array."""
+        hit = self._trees.get(id(pts))
+        if hit is None or hit[0] is not pts:
+            hit = self._trees[id(pts)] = (pts, cKDTree(pts))
+        return hit[1]
 
-def closest_pairs(
+
+#: nearest model samples examined per scene point when back faces are culled
+_CULL_CANDIDATES = 4
+
+
+def closest_model_points(
     tree: cKDTree,
-    pts: np.ndarray,
     nrm: np.ndarray,
+    scene: np.ndarray,
     rot: np.ndarray,
     trans: np.ndarray,
     max_distance: float,
     cull: bool,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Besl–McKay's closest-point step for A poses of N model samples.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Besl–McKay's closest-point step: each scene (data) point's nearest model sample, for A poses.
 
     Args:
-        tree: the scene points' tree.
-        pts: (N, 3) and nrm: (N, 3) model samples, object frame.
+        tree: the model samples' tree (object frame); nrm: (N, 3) their unit normals.
+        scene: (M, 3) scene points, camera frame, metres.
         rot: (A, 3, 3) and trans: (A, 3) current ``cam_from_obj``.
         max_distance: pairs farther apart are dropped, metres.
-        cull: pair only the samples facing the camera.
+        cull: pair only with samples facing the camera (the nearest such of the
+            :data:`_CULL_CANDIDATES` nearest), so a thin part's back face is never a partner.
 
     Returns:
-        P: (A, N, 3) camera-frame samples; visible: (A, N) bool; dist: (A, N) metres (inf = no
-        pair); pair: (A, N) bool; nn: (A, N) int index of the scene point (0 where no pair).
+        dist: (A, M) metres (inf = no pair); pair: (A, M) bool; nn: (A, M) sample index (0 where no pair).
     """
-    n = len(pts)
-    rot_t = np.swapaxes(rot, 1, 2)
-    P = np.matmul(pts[None], rot_t) + trans[:, None]
-    visible = np.ones((len(rot), n), bool)
+    a, m = len(rot), len(scene)
+    local = np.matmul(scene[None] - trans[:, None], rot)  # (A, M, 3) obj_from_cam applied: Rᵀ (s - t)
+    k = _CULL_CANDIDATES if cull else 1
+    dist, nn = tree.query(local.reshape(-1, 3), k=k, distance_upper_bound=max_distance)
+    dist, nn = dist.reshape(a * m, k), nn.reshape(a * m, k)
     if cull:
-        visible = np.einsum("bni,bni->bn", np.matmul(nrm[None], rot_t), P) < 0
-    dist = np.full((len(rot), n), np.inf)
-    nn = np.zeros((len(rot), n), dtype=np.int64)
-    dist[visible], nn[visible] = tree.query(P[visible], k=1, distance_upper_bound=max_distance)
-    pair = visible & np.isfinite(dist)
-    nn[~pair] = 0
-    return P, visible, dist, pair, nn
+        found = np.isfinite(dist)
+        eye = np.repeat(np.einsum("aji,aj->ai", rot, -trans), m, axis=0)  # the camera centre, object frame
+        safe = np.where(found, nn, 0)
+        facing = found & (np.einsum("pki,pki->pk", nrm[safe], tree.data[safe] - eye[:, None]) < 0)
+        first = np.argmax(facing, axis=1)
+        rows = np.arange(a * m)
+        dist = np.where(facing[rows, first], dist[rows, first], np.inf)
+        nn = nn[rows, first]
+    dist, nn = dist.reshape(a, m), nn.reshape(a, m)
+    pair = np.isfinite(dist)
+    nn = np.where(pair, nn, 0)
+    return dist, pair, nn

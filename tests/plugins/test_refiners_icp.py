@@ -332,6 +332,18 @@ def test_peers_recover_the_easy_case(cls: type, te_max: float, re_max: float) ->
         assert hyp.diagnostics.inlier_ratio > 0.8
 
 
+def test_point_to_point_pairs_the_data_with_the_model_so_a_partial_view_is_not_pulled() -> None:
+    # only the left half of the object is in the region (occluded, or cut by the box): pairing every
+    # model sample with its nearest scene point would drag the right half's samples onto the cut
+    cut = CLEAN.detection.mask & (np.arange(INTR.width)[None] < np.median(np.nonzero(CLEAN.detection.mask)[1]))
+    det = dataclasses.replace(CLEAN.detection, mask=cut)
+    hyps = [PoseHypothesis(obj_id=1, cam_from_obj=_perturb(s, 0.005, 4.0), score=1.0, detection=det) for s in (1, 2)]
+    for hyp in PointToPointICP().refine(frame=CLEAN.frame, hypotheses=hyps, models={1: MODEL}):
+        te, re = _errors(hyp.cam_from_obj)
+        assert te < 1.0 and re < 1.0, (te, re)
+        assert hyp.diagnostics.extra["fitness"] > 0.95  # nearly every scene point found its partner
+
+
 def test_peers_run_inside_the_multistart() -> None:
     for base in ("refiners.open3d_icp", "refiners.kiss_icp"):
         ms = MultiStartICP({"base": base, "n": 4, "roll_samples": 1, "delta_e": 0.0})
