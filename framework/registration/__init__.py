@@ -39,6 +39,7 @@ from posekit.registration.regions import (
     group_hypotheses,
     region_mask,
     scene_region_points,
+    support_around_box,
 )
 from posekit.registration.samples import ModelSampleCache
 from posekit.registration.scoring import (
@@ -99,6 +100,7 @@ __all__ = [
     "score_poses",
     "self_occlusion_visibility",
     "solve_damped",
+    "support_around_box",
     "unchanged_hypothesis",
     "window_radius",
     "with_iterations",

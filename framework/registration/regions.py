@@ -14,6 +14,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from posekit.geometry.camera import backproject
+from posekit.geometry.planes import fit_planes_ransac
 from posekit.registration.pyramid import hypothesis_window, window_radius
 from posekit.types import Frame, ObjectModel, PoseHypothesis
 
@@ -25,6 +26,7 @@ __all__ = [
     "group_hypotheses",
     "region_mask",
     "scene_region_points",
+    "support_around_box",
 ]
 
 Region = Literal["auto", "mask", "box", "radius"]
@@ -43,6 +45,9 @@ class RegionSettings(BaseModel):
         0.02, ge=0, description="growth of the bounding sphere of the 'radius' region, metres"
     )
     max_scene_points: int = Field(3000, ge=10, le=1_000_000, description="scene points kept (seeded random subset)")
+    support_gap_m: float = Field(
+        0.0, ge=0.0, le=0.1, description="'box' region: drop points lower than this over the box's support plane, m"
+    )
     n_model_points: int = Field(2000, ge=10, le=1_000_000, description="model surface samples")
 
 
@@ -99,6 +104,11 @@ def scene_region_points(
     assert frame.depth is not None
     mask, region = region_mask(frame, hypothesis, model, params.region, params.radius_margin_m)
     points, pixels = backproject(frame.depth, frame.intrinsics, mask)
+    if region == "box" and params.support_gap_m > 0 and len(points):
+        plane = support_around_box(frame, hypothesis.detection.bbox_xyxy, rng)  # type: ignore[union-attr]
+        if plane is not None:
+            above = points @ plane[:3] + plane[3] > params.support_gap_m
+            points, pixels = points[above], pixels[above]
     if region == "radius" and len(points):
         centre_cam = hypothesis.cam_from_obj[:3, :3] @ model.center + hypothesis.cam_from_obj[:3, 3]
         _, radius = window_radius(model, params.radius_margin_m)
@@ -108,6 +118,34 @@ def scene_region_points(
         keep = np.sort(rng.choice(len(points), params.max_scene_points, replace=False))
         points, pixels = points[keep], pixels[keep]
     return points, pixels, region
+
+
+#: the ring around a box where its support plane is fitted: this fraction of the box's side on each side
+_RING_GROWTH = 0.5
+#: the RANSAC of that fit: inlier distance (m), triplets, and the share of the ring the plane must hold
+_RING_INLIER_M, _RING_ITERATIONS, _RING_MIN_FRACTION = 0.005, 200, 0.3
+
+
+def support_around_box(frame: Frame, box_xyxy: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
+    """The plane (4,) the boxed object rests on, camera on its positive side, or None.
+
+    Fitted by RANSAC (:func:`~posekit.geometry.planes.fit_planes_ransac`) on the depth of a ring
+    around the box (the box grown by half its side each way, less the box), so the object itself
+    casts no vote; None when the ring has no plane holding 30 % of its points.
+    """
+    assert frame.depth is not None
+    h, w = frame.shape
+    x0, y0, x1, y1 = (float(v) for v in box_xyxy)
+    gx, gy = _RING_GROWTH * (x1 - x0), _RING_GROWTH * (y1 - y0)
+    outer = np.zeros((h, w), bool)
+    outer[int(max(0, y0 - gy)) : int(min(h, y1 + gy + 1)), int(max(0, x0 - gx)) : int(min(w, x1 + gx + 1))] = True
+    outer[int(max(0, y0)) : int(min(h, np.ceil(y1))), int(max(0, x0)) : int(min(w, np.ceil(x1)))] = False
+    ring, _ = backproject(frame.depth, frame.intrinsics, outer)
+    if len(ring) < 30:
+        return None
+    planes = fit_planes_ransac(ring, rng, max_planes=1, distance_m=_RING_INLIER_M, min_fraction=_RING_MIN_FRACTION,
+                               iterations=_RING_ITERATIONS)  # fmt: skip
+    return planes[0] if planes else None
 
 
 def group_by_region(hypotheses: Sequence[PoseHypothesis]) -> list[list[int]]:

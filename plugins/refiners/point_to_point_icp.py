@@ -1,16 +1,22 @@
-"""Point-to-point ICP of Besl and McKay (1992), the classic baseline (paper 001 §III-B reuses it).
+"""Point-to-point ICP of Besl and McKay (1992), the closed-form refiner of paper 001 §IV-B.
 
-Each iteration pairs every scene point of the detection region (Besl–McKay's data shape) with
-its nearest model sample facing the camera (a ``cKDTree`` of the samples in the object frame, built
-once per model), drops pairs beyond ``max_correspondence_m`` and solves the rigid transform in
-closed form (Kabsch / Umeyama by SVD, :func:`posekit.registration.kabsch_batch`).
+Each iteration pairs points by nearest neighbour, drops pairs beyond ``max_correspondence_m`` and
+solves the rigid transform in closed form (Kabsch / Umeyama by SVD,
+:func:`posekit.registration.kabsch_batch`). ``pairing`` picks the direction:
+
+* ``model_to_scene`` (paper 001 §IV-B, "closest points from the model to the point clouds"):
+  every model sample facing the camera finds its nearest scene point of the detection region;
+* ``scene_to_model`` (Besl–McKay's data-to-model step): every scene point finds its nearest
+  camera-facing model sample (one ``cKDTree`` of the samples per model). Samples the camera does
+  not see (occluded, outside the region) then pull nothing, so a partial view is not dragged.
+
 Fits are scored by the projective e of paper 000 eq. (3) like every ICP refiner; notes in
-``docs/methods/000.md``.
+``docs/methods/000.md`` and ``docs/methods/001.md``.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
@@ -45,15 +51,19 @@ class PointToPointParams(StageParams, RegionSettings):
         0.03, gt=0, description="pairs farther apart are dropped, metres (Besl–McKay use all pairs)"
     )
     cull_back_faces: bool = Field(True, description="pair only the model samples facing the camera")
+    pairing: Literal["model_to_scene", "scene_to_model"] = Field(
+        "model_to_scene", description="closest points from each model sample (§IV-B) or from each scene point"
+    )
 
 
 class PointToPointICP(Refiner):
-    """Besl–McKay point-to-point ICP with the closed-form SVD step (baseline; reused by paper 001 §III-B).
+    """Besl–McKay point-to-point ICP with the closed-form SVD step (paper 001 §IV-B).
 
     Diagnostics: ``fit_error`` / ``inlier_ratio`` = the projective e and inlier ratio of paper 000
     eq. (3) at the result (the yardstick shared with the other ICP refiners); ``iterations``;
     ``converged`` (the MSE change fell below ``tolerance`` and the inlier guard passed);
-    ``extra``: ``rmse_m`` and ``fitness`` (paired fraction of the scene points), ``region``.
+    ``extra``: ``rmse_m``, ``fitness`` (paired fraction of the camera-facing samples, or of the scene points
+    with ``scene_to_model``), ``region``.
     """
 
     Params = PointToPointParams
@@ -92,7 +102,8 @@ class PointToPointICP(Refiner):
         self, scene: np.ndarray, pts: np.ndarray, nrm: np.ndarray, poses: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         p: PointToPointParams = self.params  # type: ignore[assignment]
-        tree = self._tree(pts)
+        from_model = p.pairing == "model_to_scene"
+        tree = cKDTree(scene) if from_model else self._tree(pts)
         b = len(poses)
         poses = poses.copy()
         iters = np.zeros(b, int)
@@ -101,19 +112,26 @@ class PointToPointICP(Refiner):
         rmse = np.full(b, np.inf)
         fitness = np.zeros(b)
         active = np.arange(b)
-        target = np.broadcast_to(scene, (b, *scene.shape))
+        src = np.broadcast_to(pts, (b, *pts.shape))
+        dst = np.broadcast_to(scene, (b, *scene.shape))
         for _ in range(p.max_iterations):
             if len(active) == 0:
                 break
             rot, trans = poses[active, :3, :3], poses[active, :3, 3]
-            dist, pair, nn = closest_model_points(tree, nrm, scene, rot, trans, p.max_correspondence_m,
-                                                  p.cull_back_faces)  # fmt: skip
-            new_rot, new_trans = kabsch_batch(pts[nn], target[: len(active)], pair.astype(np.float64))
-            poses[active, :3, :3], poses[active, :3, 3] = new_rot, new_trans
+            a = len(active)
+            if from_model:
+                _, visible, dist, pair, nn = closest_pairs(tree, pts, nrm, rot, trans, p.max_correspondence_m,
+                                                           p.cull_back_faces)  # fmt: skip
+                pairs, candidates = (src[:a], scene[nn]), visible.sum(axis=1)
+            else:
+                dist, pair, nn = closest_model_points(tree, nrm, scene, rot, trans, p.max_correspondence_m,
+                                                      p.cull_back_faces)  # fmt: skip
+                pairs, candidates = (pts[nn], dst[:a]), len(scene)
+            poses[active, :3, :3], poses[active, :3, 3] = kabsch_batch(*pairs, pair.astype(np.float64))
             count = pair.sum(axis=1)
             mse = np.where(count > 0, np.where(pair, dist**2, 0.0).sum(axis=1) / np.maximum(count, 1), np.inf)
             rmse[active] = np.sqrt(mse)
-            fitness[active] = count / len(scene)
+            fitness[active] = count / np.maximum(candidates, 1)
             iters[active] += 1
             done = (np.abs(prev[active] - mse) < p.tolerance) | (count < 3)
             conv[active[done & (count >= 3)]] = True
@@ -173,3 +191,39 @@ def closest_model_points(
     pair = np.isfinite(dist)
     nn = np.where(pair, nn, 0)
     return dist, pair, nn
+
+
+def closest_pairs(
+    tree: cKDTree,
+    pts: np.ndarray,
+    nrm: np.ndarray,
+    rot: np.ndarray,
+    trans: np.ndarray,
+    max_distance: float,
+    cull: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The closest-point step from the model (paper 001 §IV-B): each sample's nearest scene point, for A poses.
+
+    Args:
+        tree: the scene points' tree.
+        pts: (N, 3) and nrm: (N, 3) model samples, object frame.
+        rot: (A, 3, 3) and trans: (A, 3) current ``cam_from_obj``.
+        max_distance: pairs farther apart are dropped, metres.
+        cull: pair only the samples facing the camera.
+
+    Returns:
+        P: (A, N, 3) camera-frame samples; visible: (A, N) bool; dist: (A, N) metres (inf = no
+        pair); pair: (A, N) bool; nn: (A, N) int index of the scene point (0 where no pair).
+    """
+    n = len(pts)
+    rot_t = np.swapaxes(rot, 1, 2)
+    P = np.matmul(pts[None], rot_t) + trans[:, None]
+    visible = np.ones((len(rot), n), bool)
+    if cull:
+        visible = np.einsum("bni,bni->bn", np.matmul(nrm[None], rot_t), P) < 0
+    dist = np.full((len(rot), n), np.inf)
+    nn = np.zeros((len(rot), n), dtype=np.int64)
+    dist[visible], nn[visible] = tree.query(P[visible], k=1, distance_upper_bound=max_distance)
+    pair = visible & np.isfinite(dist)
+    nn[~pair] = 0
+    return P, visible, dist, pair, nn

@@ -332,13 +332,14 @@ def test_peers_recover_the_easy_case(cls: type, te_max: float, re_max: float) ->
         assert hyp.diagnostics.inlier_ratio > 0.8
 
 
-def test_point_to_point_pairs_the_data_with_the_model_so_a_partial_view_is_not_pulled() -> None:
+def test_point_to_point_from_the_scene_is_not_pulled_by_a_partial_view() -> None:
     # only the left half of the object is in the region (occluded, or cut by the box): pairing every
     # model sample with its nearest scene point would drag the right half's samples onto the cut
     cut = CLEAN.detection.mask & (np.arange(INTR.width)[None] < np.median(np.nonzero(CLEAN.detection.mask)[1]))
     det = dataclasses.replace(CLEAN.detection, mask=cut)
     hyps = [PoseHypothesis(obj_id=1, cam_from_obj=_perturb(s, 0.005, 4.0), score=1.0, detection=det) for s in (1, 2)]
-    for hyp in PointToPointICP().refine(frame=CLEAN.frame, hypotheses=hyps, models={1: MODEL}):
+    icp = PointToPointICP({"pairing": "scene_to_model"})
+    for hyp in icp.refine(frame=CLEAN.frame, hypotheses=hyps, models={1: MODEL}):
         te, re = _errors(hyp.cam_from_obj)
         assert te < 1.0 and re < 1.0, (te, re)
         assert hyp.diagnostics.extra["fitness"] > 0.95  # nearly every scene point found its partner

@@ -120,6 +120,31 @@ def test_regions() -> None:
         RegionSettings(region="everywhere")
 
 
+def test_a_box_region_can_drop_the_support_it_rests_on() -> None:
+    from posekit.geometry.render import render_scene
+    from posekit.geometry.se3 import from_euler_xyz_deg, make_transform
+
+    intr = CameraIntrinsics(fx=300.0, fy=300.0, cx=159.5, cy=119.5, width=320, height=240)
+    cam_from_table = make_transform(from_euler_xyz_deg([130.0, 0.0, 0.0]), [0.0, 0.0, 0.6])  # seen at 40° elevation
+    table = (np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float) @ cam_from_table[:3, :3].T
+             + cam_from_table[:3, 3], np.array([[0, 1, 2], [0, 2, 3]]))  # fmt: skip
+    flat = trimesh.creation.box(extents=(0.12, 0.03, 0.012))  # a 12 mm thin bar lying on the table
+    bar = ObjectModel.from_arrays(1, flat.vertices, flat.faces, vertex_normals=flat.vertex_normals)
+    pose = cam_from_table @ make_transform(from_euler_xyz_deg([0.0, 0.0, 30.0]), [0.0, 0.0, 0.006])
+    out = render_scene(intr, [(bar, pose)], background=[table])
+    ys, xs = np.nonzero(out.instance == 0)
+    det = Detection(1, 1.0, [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1])
+    frame = Frame(rgb=np.zeros((240, 320, 3), np.uint8), depth=out.depth, intrinsics=intr, frame_id=FrameId(0, 0))
+    hyp = PoseHypothesis(obj_id=1, cam_from_obj=pose, detection=det)
+    settings = RegionSettings(max_scene_points=100_000)
+    everything, _, kind = scene_region_points(frame, hyp, bar, settings, np.random.default_rng(0))
+    assert kind == "box" and len(everything) > 2 * len(xs)  # the thin diagonal bar fills little of its box
+    kept, pixels, _ = scene_region_points(frame, hyp, bar, settings.model_copy(update={"support_gap_m": 0.004}),
+                                          np.random.default_rng(0))  # fmt: skip
+    on_bar = out.instance[pixels[:, 1], pixels[:, 0]] == 0
+    assert on_bar.all() and len(kept) > 0.6 * len(xs)  # only the bar, and most of it (its top and upper sides)
+
+
 def test_grouping() -> None:
     mask = np.zeros((48, 64), bool)
     det_a = Detection(1, 1.0, [0, 0, 4, 4], mask=mask)
