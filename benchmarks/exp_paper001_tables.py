@@ -56,7 +56,8 @@ PIPELINES_GT = ["paper001_ssd_rotcnn_icp_gt", "paper001_ssd_rotcnn_flips_icp_gt"
 PIPELINES_SSD = ["paper001_ssd_rotcnn_icp", "paper001_ssd_rotcnn_flips_icp", "paper001_rotcnn_fibonacci_icp"]
 ICP_ANGLES_DEG = (5, 10, 20, 30, 45, 60, 90)
 ICP_REFINERS = {
-    "point_to_point": ("refiners.point_to_point_icp", {}),
+    "point_to_point (model to scene, §IV-B)": ("refiners.point_to_point_icp", {}),
+    "point_to_point (scene to model)": ("refiners.point_to_point_icp", {"pairing": "scene_to_model"}),
     "projective": ("refiners.projective_icp", {}),
     "open3d": ("refiners.open3d_icp", {}),
 }

@@ -15,6 +15,7 @@ Method notes: ``docs/methods/000.md``.
 from __future__ import annotations
 
 from posekit.registration.association import Association, LevelSamples, associate, pixel_indices
+from posekit.registration.closest import ClosestSampleGrid, nearest_facing
 from posekit.registration.projective import (
     ProjectiveIcpSettings,
     ProjectiveRefiner,
@@ -65,6 +66,7 @@ from posekit.registration.visibility import render_visibility, self_occlusion_vi
 __all__ = [
     "MIN_INLIERS",
     "Association",
+    "ClosestSampleGrid",
     "IcpBatchResult",
     "JacobianBuffers",
     "LevelSamples",
@@ -88,6 +90,7 @@ __all__ = [
     "hypothesis_window",
     "kabsch_batch",
     "level_point_count",
+    "nearest_facing",
     "pixel_indices",
     "point_map",
     "point_to_plane_system",

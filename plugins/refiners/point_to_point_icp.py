@@ -7,8 +7,10 @@ solves the rigid transform in closed form (Kabsch / Umeyama by SVD,
 * ``model_to_scene`` (paper 001 §IV-B, "closest points from the model to the point clouds"):
   every model sample facing the camera finds its nearest scene point of the detection region;
 * ``scene_to_model`` (Besl–McKay's data-to-model step): every scene point finds its nearest
-  camera-facing model sample (one ``cKDTree`` of the samples per model). Samples the camera does
-  not see (occluded, outside the region) then pull nothing, so a partial view is not dragged.
+  camera-facing model sample, looked up in a grid of each cell's nearest samples built once per
+  model (:class:`~posekit.registration.ClosestSampleGrid`; ``lookup_cell_m: 0`` for exact k-d tree
+  queries). Samples the camera does not see (occluded, outside the region) then pull nothing, so
+  a partial view is not dragged.
 
 Fits are scored by the projective e of paper 000 eq. (3) like every ICP refiner; notes in
 ``docs/methods/000.md`` and ``docs/methods/001.md``.
@@ -16,6 +18,7 @@ Fits are scored by the projective e of paper 000 eq. (3) like every ICP refiner;
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
@@ -23,12 +26,14 @@ from pydantic import Field
 from scipy.spatial import cKDTree
 
 from posekit.registration import (
+    ClosestSampleGrid,
     ModelSampleCache,
     ProjectiveIcpSettings,
     RegionSettings,
     diagnostics_from,
     group_by_region,
     kabsch_batch,
+    nearest_facing,
     scene_region_points,
     score_poses,
     unchanged_hypothesis,
@@ -54,6 +59,9 @@ class PointToPointParams(StageParams, RegionSettings):
     pairing: Literal["model_to_scene", "scene_to_model"] = Field(
         "model_to_scene", description="closest points from each model sample (§IV-B) or from each scene point"
     )
+    lookup_cell_m: float = Field(
+        0.002, ge=0.0, le=0.05, description="scene_to_model: cell of the closest-sample lookup grid, m (0 = k-d tree)"
+    )
 
 
 class PointToPointICP(Refiner):
@@ -73,7 +81,7 @@ class PointToPointICP(Refiner):
         super().__init__(params, seed=seed)
         self._samples = ModelSampleCache(self.seed, self.params.n_model_points)
         self.score_params = ProjectiveIcpSettings()
-        self._trees: dict[int, tuple[np.ndarray, cKDTree]] = {}
+        self._lookups: dict[int, tuple[np.ndarray, Callable[[np.ndarray], np.ndarray]]] = {}
 
     def refine(self, *, frame: Frame, hypotheses: list[PoseHypothesis], models: Models) -> list[PoseHypothesis]:
         p: PointToPointParams = self.params  # type: ignore[assignment]
@@ -103,7 +111,8 @@ class PointToPointICP(Refiner):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         p: PointToPointParams = self.params  # type: ignore[assignment]
         from_model = p.pairing == "model_to_scene"
-        tree = cKDTree(scene) if from_model else self._tree(pts)
+        tree = cKDTree(scene) if from_model else None
+        lookup = None if from_model else self._lookup(pts)
         b = len(poses)
         poses = poses.copy()
         iters = np.zeros(b, int)
@@ -124,7 +133,7 @@ class PointToPointICP(Refiner):
                                                            p.cull_back_faces)  # fmt: skip
                 pairs, candidates = (src[:a], scene[nn]), visible.sum(axis=1)
             else:
-                dist, pair, nn = closest_model_points(tree, nrm, scene, rot, trans, p.max_correspondence_m,
+                dist, pair, nn = closest_model_points(lookup, pts, nrm, scene, rot, trans, p.max_correspondence_m,
                                                       p.cull_back_faces)  # fmt: skip
                 pairs, candidates = (pts[nn], dst[:a]), len(scene)
             poses[active, :3, :3], poses[active, :3, 3] = kabsch_batch(*pairs, pair.astype(np.float64))
@@ -139,20 +148,33 @@ class PointToPointICP(Refiner):
             active = active[~done]
         return poses, iters, conv, rmse, fitness
 
-    def _tree(self, pts: np.ndarray) -> cKDTree:
-        """The tree of a model's samples (object frame), built once per sample array."""
-        hit = self._trees.get(id(pts))
+    def _lookup(self, pts: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """Candidate samples (..., k) of object-frame points (..., 3), -1 = none: the model's lookup grid
+        (:class:`~posekit.registration.ClosestSampleGrid`) or its k-d tree, built once per sample array."""
+        p: PointToPointParams = self.params  # type: ignore[assignment]
+        hit = self._lookups.get(id(pts))
         if hit is None or hit[0] is not pts:
-            hit = self._trees[id(pts)] = (pts, cKDTree(pts))
+            if p.lookup_cell_m > 0:
+                lookup = ClosestSampleGrid(pts, p.lookup_cell_m, p.max_correspondence_m, _CANDIDATES).candidates
+            else:
+                tree, k = cKDTree(pts), _CANDIDATES if p.cull_back_faces else 1
+
+                def lookup(local: np.ndarray) -> np.ndarray:
+                    _, idx = tree.query(local, k=k, distance_upper_bound=p.max_correspondence_m)
+                    idx = idx.reshape(*local.shape[:-1], k)
+                    return np.where(idx < len(pts), idx, -1)
+
+            hit = self._lookups[id(pts)] = (pts, lookup)
         return hit[1]
 
 
-#: nearest model samples examined per scene point when back faces are culled
-_CULL_CANDIDATES = 4
+#: candidate samples per scene point (the nearest facing the camera among them is its partner)
+_CANDIDATES = 4
 
 
 def closest_model_points(
-    tree: cKDTree,
+    lookup: Callable[[np.ndarray], np.ndarray],
+    pts: np.ndarray,
     nrm: np.ndarray,
     scene: np.ndarray,
     rot: np.ndarray,
@@ -163,34 +185,24 @@ def closest_model_points(
     """Besl–McKay's closest-point step: each scene (data) point's nearest model sample, for A poses.
 
     Args:
-        tree: the model samples' tree (object frame); nrm: (N, 3) their unit normals.
+        lookup: candidate samples (..., k) of object-frame points (..., 3), -1 = none.
+        pts: (N, 3) model samples and nrm: (N, 3) their normals, object frame.
         scene: (M, 3) scene points, camera frame, metres.
         rot: (A, 3, 3) and trans: (A, 3) current ``cam_from_obj``.
         max_distance: pairs farther apart are dropped, metres.
-        cull: pair only with samples facing the camera (the nearest such of the
-            :data:`_CULL_CANDIDATES` nearest), so a thin part's back face is never a partner.
+        cull: pair only with samples facing the camera, so a thin part's back face is never a partner.
 
     Returns:
         dist: (A, M) metres (inf = no pair); pair: (A, M) bool; nn: (A, M) sample index (0 where no pair).
     """
-    a, m = len(rot), len(scene)
-    local = np.matmul(scene[None] - trans[:, None], rot)  # (A, M, 3) obj_from_cam applied: Rᵀ (s - t)
-    k = _CULL_CANDIDATES if cull else 1
-    dist, nn = tree.query(local.reshape(-1, 3), k=k, distance_upper_bound=max_distance)
-    dist, nn = dist.reshape(a * m, k), nn.reshape(a * m, k)
-    if cull:
-        found = np.isfinite(dist)
-        eye = np.repeat(np.einsum("aji,aj->ai", rot, -trans), m, axis=0)  # the camera centre, object frame
-        safe = np.where(found, nn, 0)
-        facing = found & (np.einsum("pki,pki->pk", nrm[safe], tree.data[safe] - eye[:, None]) < 0)
-        first = np.argmax(facing, axis=1)
-        rows = np.arange(a * m)
-        dist = np.where(facing[rows, first], dist[rows, first], np.inf)
-        nn = nn[rows, first]
-    dist, nn = dist.reshape(a, m), nn.reshape(a, m)
-    pair = np.isfinite(dist)
-    nn = np.where(pair, nn, 0)
-    return dist, pair, nn
+    local = np.matmul(scene[None] - trans[:, None], rot)  # (A, M, 3): Rᵀ (s - t), object frame
+    facing = None
+    if cull:  # n · (p - eye) < 0 with the camera centre eye = -Rᵀ t in the object frame
+        eye = np.einsum("aji,aj->ai", rot, -trans)
+        facing = np.einsum("ni,ni->n", nrm, pts)[:, None] < nrm @ eye.T  # (N, A)
+        facing = np.ascontiguousarray(facing.T)
+    dist, nn = nearest_facing(local, lookup(local), pts, facing, max_distance)
+    return dist, np.isfinite(dist), nn
 
 
 def closest_pairs(
