@@ -35,6 +35,7 @@ from posekit.registration.pyramid import (
 from posekit.registration.regions import (
     Region,
     RegionSettings,
+    centroid_translation,
     detection_mask,
     group_by_region,
     group_hypotheses,
@@ -80,6 +81,7 @@ __all__ = [
     "associate",
     "build_scene_pyramid",
     "cap_step",
+    "centroid_translation",
     "crop_intrinsics",
     "detection_mask",
     "diagnostics_from",

@@ -21,6 +21,7 @@ from posekit.types import Frame, ObjectModel, PoseHypothesis
 __all__ = [
     "Region",
     "RegionSettings",
+    "centroid_translation",
     "detection_mask",
     "group_by_region",
     "group_hypotheses",
@@ -146,6 +147,30 @@ def support_around_box(frame: Frame, box_xyxy: np.ndarray, rng: np.random.Genera
     planes = fit_planes_ransac(ring, rng, max_planes=1, distance_m=_RING_INLIER_M, min_fraction=_RING_MIN_FRACTION,
                                iterations=_RING_ITERATIONS)  # fmt: skip
     return planes[0] if planes else None
+
+
+def centroid_translation(
+    scene_points: np.ndarray, cam_from_obj_rotation: np.ndarray, samples: np.ndarray, normals: np.ndarray
+) -> np.ndarray:
+    """(3,) ``cam_from_obj`` translation that puts the model's visible side on the scene points' centroid.
+
+    The visible side is the samples whose normals, so rotated, face the camera along the ray to the
+    centroid (an orthographic view of the object), each weighted by its foreshortening (the depth
+    camera's points per unit area); the translation moves their weighted centroid onto the scene's.
+    For an elongated object seen obliquely this is far closer than one depth pushed back by half
+    the object's extent along the optical axis.
+
+    Args:
+        scene_points: (M, 3) the object's scene points, camera frame, metres (M ≥ 1).
+        cam_from_obj_rotation: (3, 3) the object's rotation.
+        samples: (N, 3) model surface samples and normals: (N, 3) their unit normals, object frame.
+    """
+    centre = scene_points.mean(axis=0)
+    ray = centre / max(float(np.linalg.norm(centre)), 1e-12)
+    weight = np.maximum(-(normals @ cam_from_obj_rotation.T) @ ray, 0.0)  # projected area: pixels per sample
+    if not weight.sum() > 0:
+        weight = np.ones(len(samples))
+    return centre - cam_from_obj_rotation @ (weight @ samples / weight.sum())
 
 
 def group_by_region(hypotheses: Sequence[PoseHypothesis]) -> list[list[int]]:

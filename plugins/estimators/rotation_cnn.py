@@ -3,16 +3,19 @@
 Each box is cropped as the view along the ray through its centre (:func:`posekit.learn.rotation.box_crop`),
 the crops of a frame go through the ONNX model in one batch, and each class's nine outputs are made a
 rotation by the SVD polar decomposition with the determinant fixed to +1 (§IV-A). The rotation is turned
-from the crop's virtual camera into the real one by the ray's rotation. Position as paper 001's pipeline
-and ``estimators.bbox_center``: the box centre at its depth (the centre pixel, else a window, else the
-mask), pushed back by half the object's extent along the optical axis (:mod:`posekit.geometry.boxes`).
-The model (``posekit train rotation``) is loaded and checked when the node is built.
+from the crop's virtual camera into the real one by the ray's rotation. Position from the box and the
+depth (§IV), by default with the rotation's help: the model's visible side is put on the centroid of the
+detection's points (its mask, or its box less the support plane around it:
+:func:`posekit.registration.centroid_translation`). ``position: box_centre`` is ``estimators.bbox_center``'s
+reading instead: the box centre at its depth pushed back by half the object's extent along the optical
+axis (:mod:`posekit.geometry.boxes`). The model (``posekit train rotation``) is loaded and checked when
+the node is built.
 """
 
 from __future__ import annotations
 
 import logging
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
@@ -20,12 +23,15 @@ from pydantic import Field
 from posekit.errors import ConfigError
 from posekit.geometry.boxes import box_centre_ray, box_depth, half_depth_extent
 from posekit.learn.rotation import RotationSession, box_crop, camera_rotation
+from posekit.registration import ModelSampleCache, RegionSettings, centroid_translation, scene_region_points
 from posekit.stages import Estimator, Models, StageParams
 from posekit.types import Detection, Frame, PoseDiagnostics, PoseHypothesis
 
 __all__ = ["RotationCNNEstimator"]
 
 _log = logging.getLogger(__name__)
+#: model samples for the visible side, scene points kept, and the fewest scene points for a centroid
+_MODEL_SAMPLES, _SCENE_POINTS, _MIN_SCENE_POINTS = 2000, 3000, 10
 
 
 class RotationCNNEstimator(Estimator):
@@ -38,7 +44,13 @@ class RotationCNNEstimator(Estimator):
         window_px: int = Field(
             3, ge=0, le=256, description="half-size of the window used when the centre pixel has no depth, px"
         )
-        centroid_shift: bool = Field(True, description="push the depth by half the object's extent along the ray")
+        centroid_shift: bool = Field(True, description="box_centre: push back by half the object's depth extent")
+        position: Literal["visible_centroid", "box_centre"] = Field(
+            "visible_centroid", description="the visible side on the detection's points, or the box centre at its depth"
+        )
+        support_gap_m: float = Field(
+            0.004, ge=0.0, le=0.1, description="visible_centroid, bare box: drop points this low over the support, m"
+        )
         threads: int | None = Field(None, ge=1, le=256, description="ONNX Runtime intra-op threads; None: its default")
 
     requires = frozenset({"rgb", "depth", "mesh"})
@@ -46,6 +58,7 @@ class RotationCNNEstimator(Estimator):
     def __init__(self, params: Any = None, *, seed: int = 0) -> None:
         super().__init__(params, seed=seed)
         self._session: RotationSession | None = self._load()  # at build time: `posekit validate` fails on a bad model
+        self._samples = ModelSampleCache(self.seed, _MODEL_SAMPLES)
 
     def _load(self) -> RotationSession:
         try:
@@ -75,10 +88,11 @@ class RotationCNNEstimator(Estimator):
         )
         classes = np.array([class_of[d.obj_id] for d in known])
         rotations = camera_rotation(session.predict(np.stack(crops), classes), np.stack(rays))
-        return [h for d, R in zip(known, rotations, strict=True) if (h := self._place(frame, d, R, models)) is not None]
+        placed = (self._place(frame, d, R, models, i) for i, (d, R) in enumerate(zip(known, rotations, strict=True)))
+        return [h for h in placed if h is not None]
 
-    def _place(self, frame: Frame, det: Detection, R: np.ndarray, models: Models) -> PoseHypothesis | None:
-        """The hypothesis of rotation ``R`` (3, 3) at the box's centre and depth (None without depth there)."""
+    def _place(self, frame: Frame, det: Detection, R: np.ndarray, models: Models, index: int) -> PoseHypothesis | None:
+        """The hypothesis of rotation ``R`` (3, 3) at the detection (None without depth there)."""
         p = self.params
         model = models[det.obj_id]
         x0, y0, x1, y1 = det.bbox_xyxy
@@ -91,13 +105,15 @@ class RotationCNNEstimator(Estimator):
         cam_from_obj = np.eye(4)
         cam_from_obj[:3, :3] = R
         cam_from_obj[:3, 3] = box_centre_ray(frame.intrinsics, u, v) * (z + shift) - R @ model.center
-        return PoseHypothesis(
-            obj_id=model.obj_id,
-            cam_from_obj=cam_from_obj,
-            score=det.score,
-            detection=det,
-            diagnostics=PoseDiagnostics(extra={"depth_source": source}),
-        )
+        hyp = PoseHypothesis(obj_id=model.obj_id, cam_from_obj=cam_from_obj, score=det.score, detection=det)
+        if p.position == "visible_centroid":
+            region = RegionSettings(region="auto", support_gap_m=p.support_gap_m, max_scene_points=_SCENE_POINTS)
+            scene, _, kind = scene_region_points(frame, hyp, model, region, self.rng(frame, index))
+            if len(scene) >= _MIN_SCENE_POINTS:
+                cam_from_obj = cam_from_obj.copy()
+                cam_from_obj[:3, 3] = centroid_translation(scene, R, *self._samples.get(model))
+                source = f"{kind} centroid"
+        return hyp.with_pose(cam_from_obj, diagnostics=PoseDiagnostics(extra={"depth_source": source}))
 
     @staticmethod
     def contract_scene() -> Any:
