@@ -14,11 +14,12 @@ crops), and writes ``benchmarks/results/paper001_tables.{md,json}`` and ``paper0
   refined by point-to-point, projective and Open3D ICP; converged when within 5° and 10 mm of the truth.
 * **Timings**: the RotationCNN per crop (ONNX Runtime, one crop per run), beside the paper's 35 ms
   (GTX 1080Ti); SSD and ICP from the pipelines' stage times (paper: 40 ms and 0.5 s).
-* **Table II** (``--ablation``): RotationCNNs trained on the data variants of
-  ``posekit train rotation --data-variant`` (renders on grey; + random backgrounds; + augmentation)
-  and with the pre-training stand-in (``--pretrain`` on the object library's other shapes, then
-  ``--init``), each with the reduced recipe ``--ablation-crops`` × ``--ablation-epochs``, scored on
-  ``tool_yellow`` as the paper does; ``--report-only`` rewrites the tables from the JSON.
+* **Table II** (``--ablation``; ``--ablation-only`` adds it to the stored tables): RotationCNNs
+  trained on the data variants of ``posekit train rotation --data-variant`` (renders on grey;
+  + random backgrounds; + augmentation) and with the pre-training stand-in (``--pretrain`` on the
+  object library's other shapes, then ``--init``), each with the reduced recipe
+  ``--ablation-crops`` × ``--ablation-epochs``, scored on ``tool_yellow`` as the paper does;
+  ``--report-only`` rewrites the tables from the JSON.
 """
 
 from __future__ import annotations
@@ -329,6 +330,8 @@ def main() -> None:
     ap.add_argument("--ablation", action="store_true", help="also train and score the Table II variants")
     ap.add_argument("--ablation-crops", type=int, default=8000, help="training crops of each Table II run")
     ap.add_argument("--ablation-epochs", type=int, default=16, help="epochs of each Table II run")
+    ap.add_argument("--ablation-only", action="store_true",
+                    help="train and score only the Table II variants, merged into the stored JSON")  # fmt: skip
     ap.add_argument("--report-only", action="store_true", help="rewrite the tables from the stored JSON")
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -344,6 +347,12 @@ def main() -> None:
         dataset = BopDataset(work / "tools")
         models = dataset.models()
         items = instances(dataset)
+        if args.ablation_only:
+            raw = json.loads(json_path.read_text())
+            raw["ablation"] = ablation(work, items, models, args.ablation_crops, args.ablation_epochs)
+            json_path.write_text(json.dumps(raw, indent=2) + "\n")
+            (RESULTS / "paper001_tables.md").write_text(markdown(raw) + "\n")
+            return
         errors = cnn_errors(MODEL, items, models)
         raw: dict = {"seed": args.seed, "frames": scenes * args.frames, "instances": len(items), "flags": flags}
         raw["table1"] = {n: {"mean_deg": float(np.mean(e)), "median_deg": float(np.median(e)),
