@@ -123,16 +123,16 @@ def scene_region_points(
 
 #: the ring around a box where its support plane is fitted: this fraction of the box's side on each side
 _RING_GROWTH = 0.5
-#: the RANSAC of that fit: inlier distance (m), triplets, and the share of the ring the plane must hold
-_RING_INLIER_M, _RING_ITERATIONS, _RING_MIN_FRACTION = 0.005, 200, 0.3
+#: the RANSAC of that fit: inlier distance (m), triplets, the share of the ring the plane must hold, ring points kept
+_RING_INLIER_M, _RING_ITERATIONS, _RING_MIN_FRACTION, _RING_POINTS = 0.005, 200, 0.3, 2000
 
 
 def support_around_box(frame: Frame, box_xyxy: np.ndarray, rng: np.random.Generator) -> np.ndarray | None:
     """The plane (4,) the boxed object rests on, camera on its positive side, or None.
 
     Fitted by RANSAC (:func:`~posekit.geometry.planes.fit_planes_ransac`) on the depth of a ring
-    around the box (the box grown by half its side each way, less the box), so the object itself
-    casts no vote; None when the ring has no plane holding 30 % of its points.
+    around the box (the box grown by half its side each way, less the box; at most 2000 of its
+    points), so the object itself casts no vote; None when the ring has no plane holding 30 % of them.
     """
     assert frame.depth is not None
     h, w = frame.shape
@@ -144,6 +144,8 @@ def support_around_box(frame: Frame, box_xyxy: np.ndarray, rng: np.random.Genera
     ring, _ = backproject(frame.depth, frame.intrinsics, outer)
     if len(ring) < 30:
         return None
+    if len(ring) > _RING_POINTS:  # a seeded subset: the plane needs no more
+        ring = ring[rng.choice(len(ring), _RING_POINTS, replace=False)]
     planes = fit_planes_ransac(ring, rng, max_planes=1, distance_m=_RING_INLIER_M, min_fraction=_RING_MIN_FRACTION,
                                iterations=_RING_ITERATIONS)  # fmt: skip
     return planes[0] if planes else None
