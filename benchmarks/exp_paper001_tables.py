@@ -365,6 +365,8 @@ def main() -> None:
             raw["pipelines"] = run_pipelines(work / "tools", work / "bench", names)
         if args.ablation:
             raw["ablation"] = ablation(work, items, models, args.ablation_crops, args.ablation_epochs)
+        elif json_path.is_file() and "ablation" in (stored := json.loads(json_path.read_text())):
+            raw["ablation"] = stored["ablation"]  # Table II is only re-trained when asked: keep the stored one
     json_path.write_text(json.dumps(raw, indent=2) + "\n")
     plot_icp(raw["icp"], RESULTS / "paper001_icp.png")
     (RESULTS / "paper001_tables.md").write_text(markdown(raw) + "\n")
