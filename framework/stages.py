@@ -25,7 +25,7 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar, get_args
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
 from posekit.errors import ConfigError, InputError, PluginError
 from posekit.types import Detection, Frame, Grasp, ObjectModel, PoseHypothesis
@@ -313,6 +313,18 @@ class Refiner(Stage):
         raise NotImplementedError
 
 
+class ReachSettings(BaseModel):
+    """Where the robot is and which way is down, for a grasper's reachability check (a Params mixin)."""
+
+    gravity_cam: tuple[float, float, float] = Field(
+        (0.0, 1.0, 0.0), description="gravity in the camera frame when the frame has no base_from_cam"
+    )
+    robot_cam: tuple[float, float, float] | None = Field(
+        None, description="robot base position in the camera frame, m (None: from base_from_cam, else the camera)"
+    )
+    reach_radius_m: float = Field(1.0, gt=0, description="workspace sphere radius around the robot base, m")
+
+
 class Grasper(Stage):
     """Plans grasps on estimated poses: ``plan(frame=, poses=, models=) -> list[Grasp]``."""
 
@@ -323,6 +335,21 @@ class Grasper(Stage):
 
     def plan(self, *, frame: Frame, poses: list[PoseHypothesis], models: Models) -> list[Grasp]:
         raise NotImplementedError
+
+    @staticmethod
+    def reachability(
+        frame: Frame, position_cam: np.ndarray, approaches_cam: np.ndarray, in_workspace: bool
+    ) -> np.ndarray:
+        """(K,) in [0, 1] for K approaches (K, 3) at one position (3,), camera frame: a plugin's
+        ``posekit_grasp_reachability`` answer, else 1 where ``in_workspace`` (the grasper's own test)."""
+        from posekit.registry import get_registry
+
+        answer = get_registry().hook.posekit_grasp_reachability(
+            frame=frame, position_cam=position_cam, approaches_cam=approaches_cam
+        )
+        if answer is not None:
+            return np.clip(np.asarray(answer, dtype=float).reshape(len(approaches_cam)), 0.0, 1.0)
+        return np.full(len(approaches_cam), 1.0 if in_workspace else 0.0)
 
 
 class Selector(Stage):

@@ -10,10 +10,7 @@
 
 from __future__ import annotations
 
-import atexit
 import functools
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -205,11 +202,10 @@ _CONTRACT: dict[str, Any] = {}
 def toy_pose_model_scene() -> tuple[ContractScene, Path]:
     """(scene, model path): :func:`default_plate_scene` and a toy YOLOv8-pose model finding the plate (built once)."""
     if "scene" not in _CONTRACT:
-        from posekit.testing.toy_models import write_toy_pose_model
+        from posekit.testing.toy_models import contract_dir, write_toy_pose_model
 
         scene = default_plate_scene()
-        tmp = Path(tempfile.mkdtemp(prefix="posekit-onnx-contract-"))
-        atexit.register(shutil.rmtree, tmp, True)
+        tmp = contract_dir("pose")
         size = 320
         h, w = scene.frame.shape
         r = min(size / h, size / w)

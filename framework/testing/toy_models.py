@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import atexit
+import functools
 import json
 import os
+import shutil
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -11,7 +15,24 @@ import numpy as np
 
 from posekit.errors import InputError
 
-__all__ = ["write_rotation_folder", "write_toy_pose_model"]
+__all__ = ["contract_dir", "letterboxed_xyxy", "write_rotation_folder", "write_toy_pose_model"]
+
+
+@functools.cache
+def contract_dir(name: str) -> Path:
+    """A temporary folder for the toy model of ``name``'s contract check: made once per process, removed at exit."""
+    path = Path(tempfile.mkdtemp(prefix=f"posekit-{name}-contract-"))
+    atexit.register(shutil.rmtree, path, True)
+    return path
+
+
+def letterboxed_xyxy(bbox_xyxy: Sequence[float], frame_hw: tuple[int, int], size: int) -> np.ndarray:
+    """(4,) a frame box (pixel edges) in the ``size`` × ``size`` letterboxed network input
+    (:func:`posekit.learn.runtime.letterbox`'s scale and centring), px."""
+    h, w = frame_hw
+    r = min(size / w, size / h)
+    left, top = (size - max(1, round(w * r))) // 2, (size - max(1, round(h * r))) // 2
+    return np.asarray(bbox_xyxy, dtype=float) * r + np.array([left, top, left, top], dtype=float)
 
 
 def write_toy_pose_model(

@@ -14,6 +14,7 @@ layout that does not fit, with a :class:`ConfigError` naming the expected and th
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any, Literal
 
@@ -159,27 +160,14 @@ def _read_priors(path: str | None) -> np.ndarray:
     return priors.astype(np.float32)
 
 
-_CONTRACT: dict[str, Any] = {}
-
-
-def _contract_model() -> Any:
+@functools.cache
+def _contract_model() -> Path:
     """A toy decoded SSD graph (320×320, nc = 2) holding the default scene's box as class 0 (built once)."""
-    if "path" not in _CONTRACT:
-        import atexit
-        import shutil
-        import tempfile
+    from posekit.learn.toy import write_ssd_graph
+    from posekit.testing.scenes import default_scene
+    from posekit.testing.toy_models import contract_dir, letterboxed_xyxy
 
-        from posekit.learn.runtime import letterbox
-        from posekit.learn.toy import write_ssd_graph
-        from posekit.testing.scenes import default_scene
-
-        scene = default_scene()
-        h, w = scene.frame.shape
-        _, r, (left, top) = letterbox(np.zeros((h, w, 3), np.uint8), 320)
-        x0, y0, x1, y1 = scene.detections[0].bbox_xyxy
-        box = np.array([[x0 * r + left, y0 * r + top, x1 * r + left, y1 * r + top]]) / 320.0
-        tmp = Path(tempfile.mkdtemp(prefix="posekit-ssd-contract-"))
-        atexit.register(shutil.rmtree, tmp, True)
-        _CONTRACT["path"] = write_ssd_graph(tmp / "toy_ssd.onnx", input_size=(320, 320), boxes=box,
-                                            class_ids=np.array([0]), scores=np.array([0.9]), num_classes=2)  # fmt: skip
-    return _CONTRACT["path"]
+    scene = default_scene()
+    box = letterboxed_xyxy(scene.detections[0].bbox_xyxy, scene.frame.shape, 320)[None] / 320.0
+    return write_ssd_graph(contract_dir("ssd") / "toy_ssd.onnx", input_size=(320, 320), boxes=box,
+                           class_ids=np.array([0]), scores=np.array([0.9]), num_classes=2)  # fmt: skip

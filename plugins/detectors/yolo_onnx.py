@@ -14,6 +14,8 @@ fails on a missing file, another output layout, a wrong input size or a missing 
 
 from __future__ import annotations
 
+import functools
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -129,30 +131,17 @@ class YoloOnnxDetector(Detector):
     contract_params = _ContractParams()
 
 
-_CONTRACT: dict[str, Any] = {}
-
-
-def _contract_model() -> Any:
+@functools.cache
+def _contract_model() -> Path:
     """A toy YOLOv8-layout graph (320×320, nc = 2) holding the default scene's box as class 0 (built once)."""
-    if "path" not in _CONTRACT:
-        import atexit
-        import shutil
-        import tempfile
-        from pathlib import Path
+    from posekit.learn.toy import write_yolo_graph
+    from posekit.testing.scenes import default_scene
+    from posekit.testing.toy_models import contract_dir, letterboxed_xyxy
 
-        from posekit.learn.runtime import letterbox
-        from posekit.learn.toy import write_yolo_graph
-        from posekit.testing.scenes import default_scene
-
-        scene = default_scene()
-        h, w = scene.frame.shape
-        _, r, (left, top) = letterbox(np.zeros((h, w, 3), np.uint8), 320)
-        x0, y0, x1, y1 = scene.detections[0].bbox_xyxy
-        box = [((x0 + x1) / 2) * r + left, ((y0 + y1) / 2) * r + top, (x1 - x0) * r, (y1 - y0) * r]
-        tmp = Path(tempfile.mkdtemp(prefix="posekit-yolo-contract-"))
-        atexit.register(shutil.rmtree, tmp, True)
-        _CONTRACT["path"] = write_yolo_graph(
-            tmp / "toy_yolo.onnx", input_size=(320, 320), boxes_cxcywh=np.array([box]), class_ids=np.array([0]),
-            scores=np.array([0.9]), num_classes=2,
-        )  # fmt: skip
-    return _CONTRACT["path"]
+    scene = default_scene()
+    x0, y0, x1, y1 = letterboxed_xyxy(scene.detections[0].bbox_xyxy, scene.frame.shape, 320)
+    box = [(x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0]
+    return write_yolo_graph(
+        contract_dir("yolo") / "toy_yolo.onnx", input_size=(320, 320), boxes_cxcywh=np.array([box]),
+        class_ids=np.array([0]), scores=np.array([0.9]), num_classes=2,
+    )  # fmt: skip

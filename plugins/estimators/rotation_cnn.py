@@ -14,7 +14,9 @@ the node is built.
 
 from __future__ import annotations
 
+import functools
 import logging
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -131,26 +133,15 @@ class RotationCNNEstimator(Estimator):
     contract_params = _ContractParams()
 
 
-_CONTRACT: dict[str, Any] = {}
-
-
-def _contract_model() -> Any:
+@functools.cache
+def _contract_model() -> Path:
     """A toy RotationCNN folder answering the default scene's box rotation in its box crop (built once)."""
-    if "path" not in _CONTRACT:
-        import atexit
-        import shutil
-        import tempfile
-        from pathlib import Path
+    from posekit.learn.rotation import ray_rotation
+    from posekit.testing.scenes import default_scene
+    from posekit.testing.toy_models import contract_dir, write_rotation_folder
 
-        from posekit.learn.rotation import ray_rotation
-        from posekit.testing.scenes import default_scene
-        from posekit.testing.toy_models import write_rotation_folder
-
-        scene = default_scene()
-        x0, y0, x1, y1 = scene.detections[0].bbox_xyxy
-        R_ray = ray_rotation(scene.frame.intrinsics.K, np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1)]))
-        R_virtual = R_ray.T @ scene.poses[0].cam_from_obj[:3, :3]
-        tmp = Path(tempfile.mkdtemp(prefix="posekit-rotation-contract-"))
-        atexit.register(shutil.rmtree, tmp, True)
-        _CONTRACT["path"] = write_rotation_folder(tmp, rotations=R_virtual[None], classes=[("box", 1)])
-    return _CONTRACT["path"]
+    scene = default_scene()
+    x0, y0, x1, y1 = scene.detections[0].bbox_xyxy
+    R_ray = ray_rotation(scene.frame.intrinsics.K, np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1)]))
+    R_virtual = R_ray.T @ scene.poses[0].cam_from_obj[:3, :3]
+    return write_rotation_folder(contract_dir("rotation"), rotations=R_virtual[None], classes=[("box", 1)])

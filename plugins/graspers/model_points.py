@@ -25,7 +25,7 @@ from pydantic import Field
 
 from posekit.errors import ConfigError, InputError
 from posekit.geometry.frames import gravity_in_camera, robot_in_camera
-from posekit.stages import Grasper, Models, StageParams
+from posekit.stages import Grasper, Models, ReachSettings, StageParams
 from posekit.types import Frame, Grasp, ObjectModel, PoseHypothesis
 
 __all__ = ["ModelPointsGrasper", "default_closing", "grasp_arrays"]
@@ -73,7 +73,7 @@ def grasp_arrays(points: list[dict[str, Any]], model_points: np.ndarray) -> dict
 class ModelPointsGrasper(Grasper):
     """Grasp points and normals annotated on the model, most vertical reachable approach first."""
 
-    class Params(StageParams):
+    class Params(StageParams, ReachSettings):
         pregrasp_offset_m: float = Field(
             0.10, ge=0, description="pre-grasp distance out along the point's normal, m (paper 001 §VII: 10 cm)"
         )
@@ -88,13 +88,6 @@ class ModelPointsGrasper(Grasper):
         max_approach_angle_deg: float = Field(
             90.0, gt=0, le=180, description="approaches further than this from straight down are unreachable, degrees"
         )
-        gravity_cam: tuple[float, float, float] = Field(
-            (0.0, 1.0, 0.0), description="gravity in the camera frame when the frame has no base_from_cam"
-        )
-        robot_cam: tuple[float, float, float] | None = Field(
-            None, description="robot base position in the camera frame, m (None: from base_from_cam, else the camera)"
-        )
-        reach_radius_m: float = Field(1.0, gt=0, description="workspace sphere radius around the robot base, m")
 
     requires = frozenset({"mesh"})
 
@@ -192,14 +185,7 @@ class ModelPointsGrasper(Grasper):
     ) -> np.ndarray:
         """(G,) in [0, 1] per candidate: a plugin's ``posekit_grasp_reachability`` answer, else whether the
         grasp point and its pre-grasp both lie in the workspace sphere around the robot base."""
-        from posekit.registry import get_registry
-
-        hook = get_registry().hook.posekit_grasp_reachability
-        answers = [hook(frame=frame, position_cam=tcp_cam[k], approaches_cam=approaches_cam[k : k + 1])
-                   for k in range(len(tcp_cam))]  # fmt: skip
-        inside = np.maximum(np.linalg.norm(tcp_cam - robot, axis=1), np.linalg.norm(pre_cam - robot, axis=1))
-        sphere = (inside <= self.params.reach_radius_m).astype(float)
-        hooked = [
-            np.nan if a is None else float(np.clip(np.asarray(a, dtype=float).reshape(-1)[0], 0, 1)) for a in answers
-        ]
-        return np.where(np.isnan(hooked), sphere, hooked)
+        far = np.maximum(np.linalg.norm(tcp_cam - robot, axis=1), np.linalg.norm(pre_cam - robot, axis=1))
+        inside = far <= self.params.reach_radius_m
+        return np.array([self.reachability(frame, tcp_cam[k], approaches_cam[k : k + 1], bool(inside[k]))[0]
+                         for k in range(len(tcp_cam))])  # fmt: skip

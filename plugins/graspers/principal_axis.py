@@ -13,7 +13,7 @@ import numpy as np
 from pydantic import Field
 
 from posekit.geometry.frames import gravity_in_camera, robot_in_camera
-from posekit.stages import Grasper, Models, StageParams
+from posekit.stages import Grasper, Models, ReachSettings, StageParams
 from posekit.types import Frame, Grasp, ObjectModel, PoseHypothesis
 
 __all__ = ["PrincipalAxisGrasper", "approach_candidates", "principal_axis", "widths_along"]
@@ -58,7 +58,7 @@ def _rotate(vectors: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
 class PrincipalAxisGrasper(Grasper):
     """Most-vertical approach orthogonal to the principal axis, within the gripper's opening."""
 
-    class Params(StageParams):
+    class Params(StageParams, ReachSettings):
         max_width_m: float = Field(0.085, gt=0, description="the gripper's maximum opening, m")
         clearance_m: float = Field(0.01, ge=0, description="opening beyond the object's width, m")
         n_directions: int = Field(72, ge=4, le=10_000, description="approach angles θ sampled in [0, 2π)")
@@ -74,13 +74,6 @@ class PrincipalAxisGrasper(Grasper):
         colinear_tol_deg: float = Field(
             10.0, gt=0, description="a principal axis this close to gravity is co-linear with it, degrees"
         )
-        gravity_cam: tuple[float, float, float] = Field(
-            (0.0, 1.0, 0.0), description="gravity in the camera frame when the frame has no base_from_cam"
-        )
-        robot_cam: tuple[float, float, float] | None = Field(
-            None, description="robot base position in the camera frame, m (None: from base_from_cam, else the camera)"
-        )
-        reach_radius_m: float = Field(1.0, gt=0, description="workspace sphere radius around the robot base, m")
 
     requires = frozenset({"mesh"})
 
@@ -161,12 +154,5 @@ class PrincipalAxisGrasper(Grasper):
         self, frame: Frame, center_cam: np.ndarray, approaches_cam: np.ndarray, robot: np.ndarray
     ) -> np.ndarray:
         """(K,) in [0, 1]: a plugin's ``posekit_grasp_reachability`` answer, else the workspace sphere."""
-        from posekit.registry import get_registry
-
-        answer = get_registry().hook.posekit_grasp_reachability(
-            frame=frame, position_cam=center_cam, approaches_cam=approaches_cam
-        )
-        if answer is not None:
-            return np.clip(np.asarray(answer, dtype=float).reshape(len(approaches_cam)), 0.0, 1.0)
-        inside = np.linalg.norm(center_cam - robot) <= self.params.reach_radius_m
-        return np.full(len(approaches_cam), 1.0 if inside else 0.0)
+        inside = bool(np.linalg.norm(center_cam - robot) <= self.params.reach_radius_m)
+        return self.reachability(frame, center_cam, approaches_cam, inside)
