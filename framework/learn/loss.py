@@ -47,6 +47,8 @@ class LossConfig:
         kpt_sigma: σ of the OKS-style keypoint term, as a fraction of √area of the box.
         kpt_l1: gain of the L1 keypoint term (0: off, YOLOv8's loss).
         heat: gain of the heatmap terms (heatmap keypoint head only).
+        ssd_box_balance: SSD only: each ground-truth box's positives share one box's weight in the
+            class term, so thin and small boxes (few matched priors) count as much as large ones.
     """
 
     box: float = 7.5
@@ -60,6 +62,7 @@ class LossConfig:
     kpt_sigma: float = 0.1
     kpt_l1: float = 0.0
     heat: float = 1.0
+    ssd_box_balance: bool = False
 
 
 @dataclass

@@ -204,16 +204,27 @@ def match_priors(
     return gt_index, best_iou >= threshold
 
 
+def _box_balance_weights(gt_index: torch.Tensor, pos: torch.Tensor, boxes: int) -> torch.Tensor:
+    """(B, N) weights: 1 for negatives; for a positive, the mean positives per matched box over its box's."""
+    per_box = torch.zeros(pos.shape[0], boxes, dtype=torch.float32).scatter_add_(1, gt_index, pos.float())
+    matched = (per_box > 0).sum().clamp(min=1)
+    mine = per_box.gather(1, gt_index).clamp(min=1.0)
+    return torch.where(pos, pos.sum() / matched / mine, torch.ones_like(mine))
+
+
 class SsdLoss:
     """The SSD training loss of an :class:`SsdNet`: ``loss(maps, targets) -> (total, parts)``.
 
     Args:
         model: the network; neg_pos_ratio: hard negatives per positive (3); alpha: weight of the box term (1);
-        iou_threshold: matching IoU (0.5).
+        iou_threshold: matching IoU (0.5); box_balance: weight each positive by (positives per box on
+            average) / (positives of its box) in the class term, so every box weighs the same.
     """
 
-    def __init__(self, model: SsdNet, neg_pos_ratio: float = 3.0, alpha: float = 1.0, iou_threshold: float = 0.5):
+    def __init__(self, model: SsdNet, neg_pos_ratio: float = 3.0, alpha: float = 1.0, iou_threshold: float = 0.5,
+                 box_balance: bool = False) -> None:  # fmt: skip
         self.model, self.neg_pos_ratio, self.alpha, self.iou_threshold = model, neg_pos_ratio, alpha, iou_threshold
+        self.box_balance = box_balance
 
     def __call__(self, maps: list[torch.Tensor], targets: Targets) -> tuple[torch.Tensor, dict[str, float]]:
         """(cross-entropy + alpha · smooth L1) / positives, and each part (detached floats)."""
@@ -232,6 +243,8 @@ class SsdLoss:
         rank = ranked.argsort(dim=1, descending=True).argsort(dim=1)
         hard = rank < n_neg
         total_pos = n_pos.sum().clamp(min=1).float()
+        if self.box_balance:
+            ce = ce * _box_balance_weights(gt_index, pos, targets.mask.shape[1])
         loss_cls = ce[pos | hard].sum() / total_pos
         loss_box = loc.sum() * 0.0
         if pos.any():

@@ -307,7 +307,7 @@ class Trainer:
             from posekit.learn.ssd import SsdLoss, build_ssd
 
             self.model = build_ssd(num_classes, config.size, seed=config.seed)
-            self.loss: Any = SsdLoss(self.model)
+            self.loss: Any = SsdLoss(self.model, box_balance=config.loss.ssd_box_balance)
         else:
             self.model = build_model(num_classes, config.size, num_keypoints, seed=config.seed, keypoint_head=head)
             self.loss = YoloLoss(self.model, config.loss)

@@ -110,6 +110,27 @@ def test_the_loss_takes_the_hardest_negatives_three_per_positive() -> None:
     assert float(total) == pytest.approx(parts["cls"] + parts["box"], rel=1e-5)
 
 
+def test_box_balance_gives_every_box_the_same_weight_in_the_class_term() -> None:
+    """A large box matched by 3 priors and a thin one by 1: balanced, each box's positives weigh 2 in all."""
+    from posekit.learn.ssd import _box_balance_weights
+
+    gt_index = torch.tensor([[0, 0, 0, 1, 0, 0]])
+    pos = torch.tensor([[True, True, True, True, False, False]])
+    w = _box_balance_weights(gt_index, pos, boxes=2)
+    np.testing.assert_allclose(w.numpy(), [[2 / 3, 2 / 3, 2 / 3, 2.0, 1.0, 1.0]], rtol=1e-6)
+    assert float(w[pos].sum()) == pytest.approx(float(pos.sum()))  # the positives' total is unchanged
+    n = 6
+    priors = torch.tensor([[0.1, 0.5, 0.2, 0.2]] * 3 + [[0.8, 0.5, 0.04, 0.3]] + [[0.5, 0.1, 0.1, 0.1]] * 2)
+    conf = torch.zeros(1, n, 3)
+    conf[0, 3, 0] = 4.0  # the thin box's one prior calls it background: its loss is the largest
+    stub = _Stub(torch.zeros(1, n, 4), conf, priors)
+    gt = torch.tensor([[[0.0, 0.4, 0.2, 0.6], [0.78, 0.35, 0.82, 0.65]]]) * 64
+    targets = Targets(gt, torch.tensor([[0, 1]]), torch.tensor([[True, True]]))
+    plain = SsdLoss(stub)([torch.zeros(1, 1, 8, 8)], targets)[1]["cls"]  # type: ignore[arg-type]
+    balanced = SsdLoss(stub, box_balance=True)([torch.zeros(1, 1, 8, 8)], targets)[1]["cls"]  # type: ignore[arg-type]
+    assert balanced > 1.2 * plain  # the thin box's loss now counts as much as the three priors of the large one
+
+
 def test_the_loss_falls_on_a_tiny_batch_in_a_few_steps() -> None:
     from posekit.learn.train import collate, prepare_sample
 
