@@ -1,0 +1,1 @@
+"""Learned-model input features computed from depth: the depth-normal grid of paper 003."""
