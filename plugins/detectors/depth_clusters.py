@@ -9,12 +9,11 @@ Rationale: docs/methods/000.md, ``detectors.depth_clusters``.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 from pydantic import Field
 
 from posekit.geometry.camera import depth_to_point_map
-from posekit.geometry.planes import depth_edges, find_support_planes, on_support
+from posekit.geometry.segments import segment_settings, support_free_segments
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame, ObjectModel
 
@@ -81,43 +80,13 @@ class DepthClusterDetector(Detector):
     def detect(self, *, frame: Frame, models: Models) -> list[Detection]:
         p = self.params
         depth = np.where(frame.depth <= p.max_depth_m, frame.depth, 0.0).astype(np.float32)
-        valid = depth > 0
         points = depth_to_point_map(depth, frame.intrinsics)
-        stride = p.plane_sample_stride
         diameter_m = max((m.diameter for m in models.values()), default=0.0)
-        supports = find_support_planes(
-            points[::stride, ::stride],
-            valid[::stride, ::stride],
-            self.rng(frame),
-            max_planes=p.max_planes,
-            distance_m=p.plane_distance_m,
-            min_fraction=p.min_plane_fraction,
-            iterations=p.ransac_iterations,
-            depth_jump=p.depth_jump,
-            min_extent_m=p.min_support_diameters * diameter_m,
-            margin_m=p.support_margin_m,
-        )
-        flat_points = points.reshape(-1, 3)
-        background = [s for s in supports if s.is_support]  # a small plane is an object's own face: kept
-        on_rect = np.zeros(len(flat_points), dtype=bool)
-        for support in background:  # on a support, inside its rectangle: removed
-            on_rect |= on_support(flat_points, support, distance_m=p.plane_distance_m, margin_m=p.support_margin_m)
-        keep = valid & ~on_rect.reshape(valid.shape)
-        keep &= ~depth_edges(depth, p.depth_jump)
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(keep.astype(np.uint8), connectivity=8)
-        # largest share of a cluster's pixels on one support's infinite plane: ~1 for a piece of the
-        # support beyond its rectangle, a slice for an object crossing the plane
-        area = np.maximum(stats[:, cv2.CC_STAT_AREA], 1)
-        coplanar = np.zeros(n)
-        for support in background:
-            on_plane = np.abs(flat_points @ support.plane[:3] + support.plane[3]) < p.plane_distance_m
-            coplanar = np.maximum(coplanar, np.bincount(labels.ravel(), weights=on_plane, minlength=n) / area)
-        min_area = p.min_area_px * (frame.shape[0] * frame.shape[1]) / (640 * 480)
+        settings = segment_settings(p, min_extent_m=p.min_support_diameters * diameter_m)
+        segments = support_free_segments(points, depth > 0, self.rng(frame), settings)
         out: list[Detection] = []
-        for label in range(1, n):
-            if stats[label, cv2.CC_STAT_AREA] < min_area or coplanar[label] > p.max_coplanar_fraction:
-                continue
-            mask = labels == label
+        for label in segments.kept:
+            mask = segments.mask(label)
             det = self._classify(frame, points[mask], mask, models)
             if det is not None:
                 out.append(det)

@@ -1,0 +1,286 @@
+"""Object regions of a depth image without a model: support planes out, cut at depth jumps and creases.
+
+- :func:`support_free_segments`: RANSAC support planes (:func:`~posekit.geometry.planes.find_support_planes`)
+  removed inside their rectangles, the rest cut at depth discontinuities (and any extra edges)
+  into 8-connected regions; regions too small, or lying mostly on a support's infinite plane, are
+  dropped;
+- :func:`concave_creases`: pixels where the surface folds away from the camera between two
+  neighbours (a cup standing on a plate, a part against a wall), by the convexity test of
+  locally convex connected patches (Stein et al., CVPR 2014): the pair is concave when
+  ``(n_a − n_b) · (p_a − p_b) < 0``. A rim or an edge of a box is convex and is not cut.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from posekit.geometry.normals import normals_from_point_map
+from posekit.geometry.planes import PlaneSupport, depth_edges, find_support_planes, on_support
+
+__all__ = [
+    "SegmentSettings",
+    "Segments",
+    "block_mean_point_map",
+    "concave_creases",
+    "far_side_edges",
+    "segment_settings",
+    "support_free_segments",
+]
+
+
+#: Width of the bands that cut regions apart (depth jumps, creases), px: closed before holes are filled.
+_BAND_PX = 3
+
+
+@dataclass(frozen=True)
+class SegmentSettings:
+    """How :func:`support_free_segments` finds the supports and cuts the rest.
+
+    Attributes:
+        max_planes: planes sought; distance_m: RANSAC inlier distance, m; min_fraction: smallest
+            share of the sampled points a plane must hold; iterations: triplet hypotheses per plane.
+        sample_stride: pixel stride of the points used for RANSAC.
+        min_extent_m: a plane is a support when its region spans at least this, m.
+        margin_m: growth of a support's rectangle, m.
+        depth_jump: neighbours farther apart than this × z are cut apart.
+        max_coplanar_fraction: a region with more of its pixels on one support's plane is part of it.
+        min_area_px: smallest region, px at 640×480 (scaled with the image area).
+        max_depth_m: depth beyond this is ignored, m.
+        cut_both_sides: a depth jump cuts the pixels on both of its sides (False: only the far,
+            occluded side, so that a thin near edge such as a cup's rim stays whole).
+    """
+
+    max_planes: int = 10
+    distance_m: float = 0.01
+    min_fraction: float = 0.005
+    iterations: int = 200
+    sample_stride: int = 4
+    min_extent_m: float = 0.0
+    margin_m: float = 0.02
+    depth_jump: float = 0.03
+    max_coplanar_fraction: float = 0.8
+    min_area_px: float = 150.0
+    max_depth_m: float = 3.0
+    cut_both_sides: bool = True
+
+
+def segment_settings(params: Any, *, min_extent_m: float, cut_both_sides: bool = True) -> SegmentSettings:
+    """The settings of a detector whose Params name them ``max_planes``, ``plane_distance_m``,
+    ``min_plane_fraction``, ``ransac_iterations``, ``plane_sample_stride``, ``support_margin_m``,
+    ``depth_jump``, ``max_coplanar_fraction``, ``min_area_px`` and ``max_depth_m``."""
+    p = params
+    return SegmentSettings(
+        max_planes=p.max_planes,
+        distance_m=p.plane_distance_m,
+        min_fraction=p.min_plane_fraction,
+        iterations=p.ransac_iterations,
+        sample_stride=p.plane_sample_stride,
+        min_extent_m=min_extent_m,
+        margin_m=p.support_margin_m,
+        depth_jump=p.depth_jump,
+        max_coplanar_fraction=p.max_coplanar_fraction,
+        min_area_px=p.min_area_px,
+        max_depth_m=p.max_depth_m,
+        cut_both_sides=cut_both_sides,
+    )
+
+
+@dataclass(frozen=True)
+class Segments:
+    """The regions of one depth image.
+
+    Attributes:
+        labels: (H, W) int32 region label, 0 = none; only the labels in ``kept`` are regions.
+        kept: the labels that passed the area and coplanarity tests, in label order.
+        stats: (n, 5) ``cv2.connectedComponentsWithStats`` stats (x, y, w, h, area) per label.
+        coplanar: (n,) largest share of a label's pixels on one support's infinite plane.
+        points: (H, W, 3) float64 camera-frame point map, m (zeros where depth is missing).
+        supports: the support planes removed.
+    """
+
+    labels: np.ndarray
+    kept: list[int]
+    stats: np.ndarray
+    coplanar: np.ndarray
+    points: np.ndarray
+    supports: list[PlaneSupport]
+
+    def mask(self, label: int) -> np.ndarray:
+        """(H, W) bool mask of one label, written only inside its box."""
+        x, y, w, h = (int(v) for v in self.stats[label, :4])
+        out = np.zeros(self.labels.shape, dtype=bool)
+        out[y : y + h, x : x + w] = self.labels[y : y + h, x : x + w] == label
+        return out
+
+    def filled_mask(self, label: int) -> np.ndarray:
+        """(H, W) bool mask of one label with the holes it encloses filled (other kept regions stay theirs).
+
+        A plate is a ring above the table (its flat centre lies within the plane distance of it);
+        the filled ring is the plate. A cup standing on it may hide part of the ring, so a hole
+        counts as enclosed when the label and the other kept regions close it together, across
+        the cut bands between them; the cup's pixels stay the cup's.
+        """
+        x, y, w, h = (int(v) for v in self.stats[label, :4])
+        box = self.labels[y : y + h, x : x + w]
+        own = box == label
+        others = (box != 0) & ~own & np.isin(box, self.kept)
+        # the regions are cut apart by 1–3 px bands (depth jumps, creases): close those before filling
+        grown = ndimage.binary_dilation(own | others, iterations=_BAND_PX)
+        holes = ndimage.binary_fill_holes(grown) & ~grown
+        holes = ndimage.binary_dilation(holes, iterations=_BAND_PX) & ~own & ~others
+        out = np.zeros(self.labels.shape, dtype=bool)
+        out[y : y + h, x : x + w] = own | holes
+        return out
+
+    def box_xyxy(self, label: int) -> np.ndarray:
+        """(4,) float64 pixel-edge box of one label."""
+        x, y, w, h = (float(v) for v in self.stats[label, :4])
+        return np.array([x, y, x + w, y + h])
+
+
+def far_side_edges(depth: np.ndarray, jump: float) -> np.ndarray:
+    """(H, W) bool: the farther pixel of each 8-neighbour pair whose depths differ by more than ``jump`` × z.
+
+    ``depth: (H, W)``, 0 = missing (never an edge). The nearer pixel, the occluding surface's
+    outline, is kept; the diagonal pairs make the one-pixel cut tight for 8-connected regions.
+    """
+    h, w = depth.shape
+    edges = np.zeros(depth.shape, dtype=bool)
+    padded = np.pad(depth, 1)
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        a = depth
+        b = padded[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]  # the neighbour at (y + dy, x + dx)
+        cut = (a > 0) & (b > 0) & (np.abs(a - b) > jump * np.minimum(a, b))
+        far_a, far_b = cut & (a > b), cut & (b > a)
+        edges |= far_a
+        # mark the neighbour: shift far_b back by (dy, dx)
+        pb = np.pad(far_b, 1)
+        edges |= pb[1 - dy : 1 - dy + h, 1 - dx : 1 - dx + w]
+    return edges
+
+
+def support_free_segments(
+    points: np.ndarray,
+    valid: np.ndarray,
+    rng: np.random.Generator,
+    settings: SegmentSettings,
+    extra_edges: np.ndarray | None = None,
+) -> Segments:
+    """The regions of ``points`` (H, W, 3) once the support planes are gone.
+
+    Args:
+        points: (H, W, 3) float64 camera-frame point map, m; valid: (H, W) bool usable depth.
+        rng: seeds the RANSAC; settings: see :class:`SegmentSettings`.
+        extra_edges: (H, W) bool pixels also cut (for example :func:`concave_creases`), or None.
+    """
+    s = settings
+    valid = valid & (points[..., 2] <= s.max_depth_m)
+    stride = s.sample_stride
+    supports = find_support_planes(
+        points[::stride, ::stride],
+        valid[::stride, ::stride],
+        rng,
+        max_planes=s.max_planes,
+        distance_m=s.distance_m,
+        min_fraction=s.min_fraction,
+        iterations=s.iterations,
+        depth_jump=s.depth_jump,
+        min_extent_m=s.min_extent_m,
+        margin_m=s.margin_m,
+    )
+    background = [p for p in supports if p.is_support]  # a small plane is an object's own face: kept
+    flat = points.reshape(-1, 3)
+    on_rect = np.zeros(len(flat), dtype=bool)
+    for support in background:  # on a support, inside its rectangle: removed
+        on_rect |= on_support(flat, support, distance_m=s.distance_m, margin_m=s.margin_m)
+    keep = valid & ~on_rect.reshape(valid.shape)
+    z = np.where(valid, points[..., 2], 0.0)
+    keep &= ~(depth_edges(z, s.depth_jump) if s.cut_both_sides else far_side_edges(z, s.depth_jump))
+    if extra_edges is not None:
+        keep &= ~extra_edges
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(keep.astype(np.uint8), connectivity=8)
+    # largest share of a region's pixels on one support's infinite plane: ~1 for a piece of the
+    # support beyond its rectangle, a slice for an object crossing the plane
+    area = np.maximum(stats[:, cv2.CC_STAT_AREA], 1)
+    coplanar = np.zeros(n)
+    for support in background:
+        on_plane = np.abs(flat @ support.plane[:3] + support.plane[3]) < s.distance_m
+        coplanar = np.maximum(coplanar, np.bincount(labels.ravel(), weights=on_plane, minlength=n) / area)
+    min_area = s.min_area_px * valid.size / (640 * 480)
+    good = (stats[:, cv2.CC_STAT_AREA] >= min_area) & (coplanar <= s.max_coplanar_fraction)
+    kept = [int(k) for k in np.flatnonzero(good[1:]) + 1]
+    return Segments(labels, kept, stats, coplanar, points, background)
+
+
+def block_mean_point_map(points: np.ndarray, valid: np.ndarray, block_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """The mean valid point of each ``block_px`` square: (h, w, 3) float64 and its (h, w) validity.
+
+    h = ⌈H / block_px⌉ and w likewise; a block without a valid pixel is invalid (zeros).
+    """
+    b = int(block_px)
+    h, w = valid.shape
+    ph, pw = -h % b, -w % b
+    weight = np.pad(valid.astype(np.float64), ((0, ph), (0, pw)))
+    pts = np.pad(np.where(valid[..., None], points, 0.0), ((0, ph), (0, pw), (0, 0)))
+    hh, ww = weight.shape[0] // b, weight.shape[1] // b
+    count = weight.reshape(hh, b, ww, b).sum(axis=(1, 3))
+    sums = pts.reshape(hh, b, ww, b, 3).sum(axis=(1, 3))
+    ok = count > 0
+    return np.where(ok[..., None], sums / np.maximum(count, 1.0)[..., None], 0.0), ok
+
+
+def concave_creases(
+    points: np.ndarray,
+    valid: np.ndarray,
+    *,
+    smooth_px: int = 3,
+    stride_px: int = 3,
+    baseline_px: int = 2,
+    min_angle_deg: float = 40.0,
+    max_depth_jump: float = 0.03,
+) -> np.ndarray:
+    """(H, W) bool: pixels at a concave crease, where the surface folds away from the camera.
+
+    The test runs on the mean points of ``stride_px`` squares, smoothed over ``smooth_px`` of them
+    (depth noise of a few mm turns 1-px normals by tens of degrees). Each sample and
+    its neighbours ``baseline_px`` samples to the right and below form a crease pair when their
+    normals differ by more than ``min_angle_deg`` and ``(n_a − n_b) · (p_a − p_b) < 0`` (concave; a
+    convex ridge such as a rim is left whole). A crease pair marks the full-resolution pixels of
+    both samples' cells.
+
+    Args:
+        points: (H, W, 3) camera-frame point map, m; valid: (H, W) bool usable depth.
+        max_depth_jump: neighbours farther apart than this × z give no normal (a discontinuity).
+    """
+    h, w = valid.shape
+    sub, sub_ok = block_mean_point_map(points, valid, stride_px)
+    if smooth_px > 1:  # a box filter of the block means over smooth_px blocks
+        size = (int(smooth_px), int(smooth_px))
+        weight = sub_ok.astype(np.float64)
+        count = cv2.boxFilter(weight, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        sums = cv2.boxFilter(sub * weight[..., None], -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        sub = np.where(sub_ok[..., None], sums / np.maximum(count, 1e-12)[..., None], 0.0)
+    normals = normals_from_point_map(sub, max_depth_jump=max_depth_jump)
+    sh, sw = sub.shape[:2]
+    k = int(baseline_px)
+    cos_min = math.cos(math.radians(min_angle_deg))
+    marks = np.zeros((sh, sw), dtype=bool)
+    has = np.abs(normals).sum(axis=-1) > 0
+    for dy, dx in ((0, k), (k, 0)):
+        pa, pb = sub[: sh - dy, : sw - dx], sub[dy:, dx:]
+        na, nb = normals[: sh - dy, : sw - dx], normals[dy:, dx:]
+        bent = np.einsum("hwc,hwc->hw", na, nb) < cos_min
+        concave = np.einsum("hwc,hwc->hw", na - nb, pa - pb) < 0
+        cut = has[: sh - dy, : sw - dx] & has[dy:, dx:] & bent & concave
+        marks[: sh - dy, : sw - dx] |= cut
+        marks[dy:, dx:] |= cut
+    full = np.zeros((h, w), dtype=bool)
+    cells = marks.repeat(stride_px, axis=0).repeat(stride_px, axis=1)  # sample i covers rows i·s .. i·s + s − 1
+    full[: min(h, cells.shape[0]), : min(w, cells.shape[1])] = cells[:h, :w]
+    return full & valid
