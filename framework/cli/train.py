@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -19,8 +19,9 @@ from posekit.errors import ConfigError
 #: (sub-pixel corners in 1280×720 frames need the finer input).
 _RECIPES = {"detector": {"epochs": 18, "imgsz": 320}, "keypoints": {"epochs": 12, "imgsz": 480}}
 #: ``--arch ssd``: 30 × 800 images at 384 px (paper 001 §IV-C resizes to 300 px; the thin screwdriver
-#: needs the finer input: AP 0.16 at 288 px after 18 epochs), tools-table in about 25 min on 2 CPU cores.
-_SSD_RECIPE = {"epochs": 30, "imgsz": 384}
+#: needs the finer input: AP 0.16 at 288 px after 18 epochs; every box weighs the same in the class term, for
+#: the thin screwdriver), tools-table in about 25 min on 2 CPU cores.
+_SSD_RECIPE = {"epochs": 30, "imgsz": 384, "box_balance": True}
 #: The second keypoint pass (``--crop``): 256 px crops in which the box's longest side is 50–70 %;
 #: the heatmap keypoint head (its terms weighted up: the boxes of centred crops teach the network
 #: little), its aggregated keypoints trained with the L1 term, 8 images per step.
@@ -28,20 +29,24 @@ _CROP_RECIPE = {"epochs": 24, "imgsz": 256, "batch": 8, "fill": (0.5, 0.7), "kpt
 
 
 #: What ``posekit train`` trains.
-TRAIN_KINDS = ("detector", "keypoints", "rotation")
+TRAIN_KINDS = ("detector", "keypoints", "rotation", "grid-transformer")
 
 
 @app.command("train")
 def train_cmd(
-    kind: Annotated[str, typer.Argument(metavar="KIND", help="detector, keypoints or rotation")],
+    kind: Annotated[str, typer.Argument(metavar="KIND", help="detector, keypoints, rotation or grid-transformer")],
     out: Annotated[Path, typer.Option(help="model folder: model.onnx, model.json, curve.png, checkpoint.pt")],
     models: Annotated[Path | None, typer.Option(help="BOP models folder or meshes (default: the scenario's)")] = None,
     scenario: Annotated[str | None, typer.Option(help="validate on rendered scenes of it, e.g. retail-fallen")] = None,
     epochs: Annotated[
         int | None,
-        typer.Option(min=1, help="epochs (default: detector 18, keypoints 12, --crop 24, ssd 30, rotation 16)"),
+        typer.Option(
+            min=1, help="epochs (default: detector 18, keypoints 12, --crop 24, ssd 30, rotation 16, grid 40)"
+        ),
     ] = None,
-    size: Annotated[str, typer.Option(help="size preset: nano or small")] = "nano",
+    size: Annotated[
+        str | None, typer.Option(help="size preset: detectors nano (default) or small; grid-transformer small or paper")
+    ] = None,
     seed: Annotated[int, typer.Option(min=0, help="seed of the weights, the data and the order")] = 0,
     resume: Annotated[bool, typer.Option(help="continue the run in OUT from its last checkpoint")] = False,
     threads: Annotated[int | None, typer.Option(min=1, help="torch threads (default: torch's choice)")] = None,
@@ -70,11 +75,14 @@ def train_cmd(
     pretrain: Annotated[
         bool, typer.Option(help="rotation: train on the object library's other shapes (ImageNet's stand-in)")
     ] = False,
+    frames: Annotated[
+        int | None, typer.Option(min=1, help="grid-transformer: rendered training frames (default 1200)")
+    ] = None,
     data_variant: Annotated[
         str, typer.Option(help="rotation: renders (plain grey), backgrounds (+ random backgrounds) or full (+ augment)")
     ] = "full",
 ) -> None:
-    """Train a detector, keypoint or rotation model from meshes on the CPU; write model.onnx + model.json."""
+    """Train a detector, keypoint, rotation or grid-transformer model on the CPU; write model.onnx + model.json."""
     _require_learn(kind)
     if kind == "rotation":
         from posekit.cli.train_rotation import run_rotation_training
@@ -83,6 +91,24 @@ def train_cmd(
                               batch=batch, crops=crops, workers=workers, init=init, pretrain=pretrain,
                               variant=data_variant, threads=threads, progress=err_console.is_terminal)  # fmt: skip
         return _print_written(out)
+    if kind == "grid-transformer":
+        from posekit.cli.train_grid import run_grid_training
+
+        run_grid_training(out=out, scenario=scenario, size=size, epochs=epochs, frames=frames, batch=batch, seed=seed,
+                          resume=resume, workers=workers, threads=threads,
+                          progress=err_console.is_terminal)  # fmt: skip
+        return _print_written(out)
+    _train_detector(kind=kind, out=out, models=models, scenario=scenario, epochs=epochs, size=size or "nano",
+                    seed=seed, resume=resume, threads=threads, images_per_epoch=images_per_epoch, imgsz=imgsz,
+                    batch=batch, backgrounds=backgrounds, workers=workers, crop=crop, arch=arch)  # fmt: skip
+
+
+def _train_detector(
+    *, kind: str, out: Path, models: Path | None, scenario: str | None, epochs: int | None, size: str, seed: int,
+    resume: bool, threads: int | None, images_per_epoch: int, imgsz: int | None, batch: int | None,
+    backgrounds: Path | None, workers: int, crop: bool, arch: str,
+) -> None:  # fmt: skip
+    """``posekit train detector`` and ``keypoints``: the YOLO-style (or SSD) run on cut-and-paste data."""
     from posekit.learn.loss import LossConfig
     from posekit.learn.train import TrainConfig, resolve_source, run_training
 
@@ -91,7 +117,9 @@ def train_cmd(
     epochs = epochs if epochs is not None else recipe["epochs"]
     imgsz = imgsz if imgsz is not None else recipe["imgsz"]
     batch = batch if batch is not None else recipe.get("batch", 16)
-    extra = {}
+    extra: dict[str, Any] = {}
+    if arch == "ssd":
+        extra = {"loss": LossConfig(ssd_box_balance=recipe["box_balance"])}
     if crop:
         extra = {"crop_fill": recipe["fill"], "loss": LossConfig(kpt_l1=recipe["kpt_l1"], heat=recipe["heat"])}
     config = TrainConfig(kind=kind, size=size, epochs=epochs, images_per_epoch=images_per_epoch, batch=batch,

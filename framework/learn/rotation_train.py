@@ -26,10 +26,10 @@ from torch import nn
 from torch.nn import functional as nnf
 
 from posekit.errors import ConfigError
+from posekit.learn.checkpoints import load_checkpoint, save_checkpoint
 from posekit.learn.export import OPSET, _sha256, posekit_version
 from posekit.learn.rotation_data import RotationDataConfig, RotationSampler
 from posekit.learn.runtime import MODEL_JSON
-from posekit.learn.train import _difference
 from posekit.metrics.symmetry import symmetry_transforms
 from posekit.types import ObjectModel
 
@@ -279,27 +279,18 @@ class RotationTrainer:
         return self.out_dir / "checkpoint.pt"
 
     def save(self) -> None:
-        state = {"net": self.net.state_dict(), "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
-                 "epoch": self.epoch, "history": self.history, "config": asdict(self.cfg)}  # fmt: skip
-        tmp = self.checkpoint_path.with_suffix(".tmp")
-        torch.save(state, tmp)
-        os.replace(tmp, self.checkpoint_path)
+        save_checkpoint(self.checkpoint_path, {"net": self.net.state_dict(), "opt": self.opt.state_dict(),
+                                               "sched": self.sched.state_dict(), "epoch": self.epoch,
+                                               "history": self.history, "config": asdict(self.cfg)})  # fmt: skip
 
     def load(self) -> None:
         """Continue from ``checkpoint.pt``.
 
         Raises:
-            ConfigError: no checkpoint, or one of a run with other settings (the differing field named).
+            ConfigError: no checkpoint, or one of a run with other settings (the differing field named;
+                epochs too: the schedule spans them).
         """
-        if not self.checkpoint_path.is_file():
-            raise ConfigError(f"{self.checkpoint_path}: no checkpoint to resume from", field="resume")
-        state = torch.load(self.checkpoint_path, map_location="cpu", weights_only=False)
-        ours = asdict(self.cfg)
-        theirs = state["config"]
-        same = (k for k in ours if k not in ("workers", "threads"))  # epochs too: the schedule spans them
-        diff = [_difference(k, theirs.get(k), ours[k]) for k in same if theirs.get(k) != ours[k]]
-        if diff:
-            raise ConfigError(f"{self.checkpoint_path}: {'; '.join(diff)}", field="resume")
+        state = load_checkpoint(self.checkpoint_path, asdict(self.cfg))
         self.net.load_state_dict(state["net"])
         self.opt.load_state_dict(state["opt"])
         self.sched.load_state_dict(state["sched"])

@@ -54,7 +54,7 @@ __all__ = [
 MODEL_ONNX, MODEL_JSON = "model.onnx", "model.json"
 #: Letterbox grey, as Ultralytics pads.
 PAD_VALUE = 114
-_KINDS = ("detector", "keypoints", "rotation")
+_KINDS = ("detector", "keypoints", "rotation", "grid-transformer")
 
 
 @dataclass(frozen=True)
@@ -62,8 +62,8 @@ class ModelInfo:
     """What posekit's ``model.json`` says about a model (the parts inference needs).
 
     Attributes:
-        kind: "detector", "keypoints" or "rotation".
-        input_width, input_height: the network input size, px.
+        kind: "detector", "keypoints", "rotation" or "grid-transformer".
+        input_width, input_height: the network input size, px (a grid model: cells per side).
         class_names: name of each class index; class_obj_ids: obj_id of each class index.
         keypoint_names: name of each keypoint (empty for a detector).
         pad_value: letterbox grey; scale: factor from uint8 to the network's input.

@@ -8,14 +8,36 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from posekit.errors import InputError
 
-__all__ = ["contract_dir", "letterboxed_xyxy", "write_rotation_folder", "write_toy_pose_model"]
+__all__ = [
+    "LazyParams",
+    "contract_dir",
+    "letterboxed_xyxy",
+    "write_grid_folder",
+    "write_rotation_folder",
+    "write_toy_pose_model",
+]
+
+
+class LazyParams:
+    """A class attribute that builds a plugin's contract params (and its toy model) on first access.
+
+    ``contract_params = LazyParams(lambda: {"model_path": str(_contract_model())})``: importing the
+    plugin writes nothing; the contract test reads the attribute and gets the dict.
+    """
+
+    def __init__(self, build: Callable[[], dict[str, Any]]) -> None:
+        self._build = build
+
+    def __get__(self, obj: Any, owner: Any) -> dict[str, Any]:
+        return self._build()
 
 
 @functools.cache
@@ -152,6 +174,82 @@ def write_rotation_folder(
         "input": {"name": "images", "width": size_px, "height": size_px, "scale": 1.0 / 255.0},
         "output": {"name": "rotations", "shape": ["N", c, 9]},
         "crop": {"margin": float(margin), "size": size_px},
+        "classes": [{"index": i, "name": n, "obj_id": int(o)} for i, (n, o) in enumerate(classes)],
+    }
+    (folder / "model.json").write_text(json.dumps(doc, indent=2) + "\n")
+    return folder
+
+
+def write_grid_folder(
+    folder: str | os.PathLike[str],
+    *,
+    rotations: np.ndarray,
+    classes: Sequence[tuple[str, int]],
+    grid: int = 16,
+    size_m: Sequence[float] = (0.1, 0.1, 0.1),
+) -> Path:
+    """``folder/model.onnx`` + ``model.json`` of kind "grid-transformer" answering fixed rotations.
+
+    The graph's translation is the occupancy-weighted mean of the grid's cell centroids (the
+    visible surface's centre), its size ``size_m``, its logits favour class 0.
+
+    Args:
+        rotations: (C, 3, 3) the nine numbers answered for each class; classes: (name, obj_id) per class index.
+    """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    c = len(classes)
+    nodes = [
+        helper.make_node("Reshape", ["grid", "cells_shape"], ["cells"]),  # (N, G², 7)
+        helper.make_node("Slice", ["cells", "xyz_lo", "xyz_hi", "last"], ["xyz"]),
+        helper.make_node("Slice", ["cells", "occ_lo", "occ_hi", "last"], ["occ"]),
+        helper.make_node("Mul", ["xyz", "occ"], ["weighted"]),
+        helper.make_node("ReduceSum", ["weighted", "axis1"], ["sum_xyz"], keepdims=0),
+        helper.make_node("ReduceSum", ["occ", "axis1"], ["sum_occ"], keepdims=0),
+        helper.make_node("Max", ["sum_occ", "one"], ["den"]),
+        helper.make_node("Div", ["sum_xyz", "den"], ["translation"]),
+        helper.make_node("Mul", ["sum_occ", "zero"], ["zeros"]),  # (N, 1) zeros: the batch size
+        helper.make_node("Add", ["zeros", "table"], ["flat"]),
+        helper.make_node("Reshape", ["flat", "rot_shape"], ["rotation"]),
+        helper.make_node("Add", ["zeros", "size_row"], ["size"]),
+        helper.make_node("Add", ["zeros", "logit_row"], ["logits"]),
+    ]
+    inits = [
+        numpy_helper.from_array(np.array([-1, grid * grid, 7], np.int64), "cells_shape"),
+        numpy_helper.from_array(np.array([3], np.int64), "xyz_lo"),
+        numpy_helper.from_array(np.array([6], np.int64), "xyz_hi"),
+        numpy_helper.from_array(np.array([6], np.int64), "occ_lo"),
+        numpy_helper.from_array(np.array([7], np.int64), "occ_hi"),
+        numpy_helper.from_array(np.array([2], np.int64), "last"),
+        numpy_helper.from_array(np.array([1], np.int64), "axis1"),
+        numpy_helper.from_array(np.ones((1, 1), np.float32), "one"),
+        numpy_helper.from_array(np.zeros((1, 1), np.float32), "zero"),
+        numpy_helper.from_array(np.asarray(rotations, np.float32).reshape(1, c * 9), "table"),
+        numpy_helper.from_array(np.array([-1, c, 9], np.int64), "rot_shape"),
+        numpy_helper.from_array(np.asarray(size_m, np.float32).reshape(1, 3), "size_row"),
+        numpy_helper.from_array(np.linspace(2.0, 0.0, c, dtype=np.float32).reshape(1, c), "logit_row"),
+    ]
+    f = TensorProto.FLOAT
+    graph = helper.make_graph(
+        nodes,
+        "toy_grid",
+        [helper.make_tensor_value_info(n, f, ["N", *shape])
+         for n, shape in (("grid", (grid, grid, 7)), ("rim", (21,)))],
+        [helper.make_tensor_value_info(n, f, ["N", *shape])
+         for n, shape in (("rotation", (c, 9)), ("translation", (3,)), ("size", (3,)), ("logits", (c,)))],
+        initializer=inits,
+    )  # fmt: skip
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    onnx.save(model, str(folder / "model.onnx"))
+    doc = {
+        "format": "posekit-model/1",
+        "kind": "grid-transformer",
+        "input": {"width": grid, "height": grid},
         "classes": [{"index": i, "name": n, "obj_id": int(o)} for i, (n, o) in enumerate(classes)],
     }
     (folder / "model.json").write_text(json.dumps(doc, indent=2) + "\n")

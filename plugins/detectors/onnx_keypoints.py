@@ -38,6 +38,7 @@ from posekit.learn.runtime import (
     unletterbox,
 )
 from posekit.stages import Detector, Models, StageParams
+from posekit.testing.toy_models import LazyParams
 from posekit.types import Detection, Frame
 
 __all__ = ["OnnxKeypointDetector", "letterbox"]
@@ -315,18 +316,17 @@ class OnnxKeypointDetector(Detector):
 
         return toy_pose_model_scene()[0]
 
-    class _ContractParams:
-        """A descriptor: the params of the contract test, building the toy model on first access."""
-
-        def __get__(self, obj: Any, owner: Any) -> dict[str, Any]:
-            from posekit.testing.scenes import toy_pose_model_scene
-
-            return {"model_path": str(toy_pose_model_scene()[1]), "input_size": 320, "conf_threshold": 0.5}
-
-    contract_params = _ContractParams()
+    #: the contract test's params; the toy model is written on first access
+    contract_params = LazyParams(lambda: _contract_params())
 
 
 def _smoothed_grey(rgb: np.ndarray, sigma_px: float) -> np.ndarray:
     """(H, W) float32 grey of ``rgb``, Gaussian-smoothed once per frame for every detection's edge fit."""
     grey = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY).astype(np.float32)
     return cv2.GaussianBlur(grey, (0, 0), sigma_px) if sigma_px > 0 else grey
+
+
+def _contract_params() -> dict[str, Any]:
+    from posekit.testing.scenes import toy_pose_model_scene
+
+    return {"model_path": str(toy_pose_model_scene()[1]), "input_size": 320, "conf_threshold": 0.5}

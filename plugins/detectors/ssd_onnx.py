@@ -24,6 +24,7 @@ from pydantic import Field
 from posekit.errors import ConfigError
 from posekit.learn.ssd_runtime import VARIANCES, SsdLayout, SsdSession, layout_from_json, load_ssd
 from posekit.stages import Detector, Models, StageParams
+from posekit.testing.toy_models import LazyParams
 from posekit.types import Detection, Frame
 
 __all__ = ["SsdOnnxDetector"]
@@ -124,13 +125,9 @@ class SsdOnnxDetector(Detector):
 
         return default_scene()
 
-    class _ContractParams:
-        """A descriptor: the contract test's params, writing the toy model on first access."""
-
-        def __get__(self, obj: Any, owner: Any) -> dict[str, Any]:
-            return {"model_path": str(_contract_model()), "class_obj_ids": [1, 2], "resize": "letterbox"}
-
-    contract_params = _ContractParams()
+    contract_params = LazyParams(
+        lambda: {"model_path": str(_contract_model()), "class_obj_ids": [1, 2], "resize": "letterbox"}
+    )  # the toy model, written on first access
 
 
 def _json_layout(model_path: str, read_layout: bool) -> tuple[SsdLayout | None, str | None]:

@@ -24,6 +24,7 @@ from pydantic import Field
 from posekit.errors import ConfigError
 from posekit.learn.runtime import YoloSession, load_yolo
 from posekit.stages import Detector, Models, StageParams
+from posekit.testing.toy_models import LazyParams
 from posekit.types import Detection, Frame
 
 __all__ = ["YoloOnnxDetector"]
@@ -122,13 +123,9 @@ class YoloOnnxDetector(Detector):
 
         return default_scene()
 
-    class _ContractParams:
-        """A descriptor: the contract test's params, writing the toy model on first access."""
-
-        def __get__(self, obj: Any, owner: Any) -> dict[str, Any]:
-            return {"model_path": str(_contract_model()), "class_obj_ids": [1, 2]}
-
-    contract_params = _ContractParams()
+    contract_params = LazyParams(
+        lambda: {"model_path": str(_contract_model()), "class_obj_ids": [1, 2]}
+    )  # the toy model, written on first access
 
 
 @functools.cache

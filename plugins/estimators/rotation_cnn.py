@@ -27,6 +27,7 @@ from posekit.geometry.boxes import box_centre_ray, box_depth, half_depth_extent
 from posekit.learn.rotation import RotationSession, box_crop, camera_rotation
 from posekit.registration import ModelSampleCache, RegionSettings, centroid_translation, scene_region_points
 from posekit.stages import Estimator, Models, StageParams
+from posekit.testing.toy_models import LazyParams
 from posekit.types import Detection, Frame, PoseDiagnostics, PoseHypothesis
 
 __all__ = ["RotationCNNEstimator"]
@@ -124,13 +125,9 @@ class RotationCNNEstimator(Estimator):
 
         return default_scene()
 
-    class _ContractParams:
-        """A descriptor: the contract test's params, writing the toy model on first access."""
-
-        def __get__(self, obj: Any, owner: Any) -> dict[str, Any]:
-            return {"model_path": str(_contract_model())}
-
-    contract_params = _ContractParams()
+    contract_params = LazyParams(
+        lambda: {"model_path": str(_contract_model())}
+    )  # the toy model, written on first access
 
 
 @functools.cache
