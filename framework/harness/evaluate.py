@@ -21,6 +21,7 @@ import numpy as np
 from posekit.geometry.frames import gravity_from_extrinsics
 from posekit.metrics.detection import DetectionImage, evaluate_detections
 from posekit.metrics.grasp import ParallelGripper, check_grasp, check_placement
+from posekit.metrics.pose_parameters import pose_parameter_summary
 from posekit.metrics.recall import EvalEstimate, EvalImage, EvalResult, evaluate_bop19
 from posekit.types import FrameId, ObjectModel
 
@@ -314,6 +315,7 @@ def evaluate_pipeline(
         "frames": len(records),
         "n_targets": result.n_targets,
         "n_estimates": result.n_estimates,
+        "pose_parameters": pose_parameter_summary(result.per_estimate, result.n_targets),
         "per_object": {
             str(obj): {k: v for k, v in scores.items() if k in ("ar", "ar_vsd", "ar_mssd", "ar_mspd", "adi_recall")}
             for obj, scores in result.per_object.items()

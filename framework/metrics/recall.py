@@ -396,7 +396,9 @@ def _estimate_record(case: _Case, pair: _PairErrors, e: int, do_vsd: bool) -> di
         adi_m=float(errs["adi"][e, j] * diam if near_pair else pe.adi(R_e[e], t_e[e], P_g[:3, :3], P_g[:3, 3], pts)),
         re_deg=float(pair.re_m[e, j]),
         te_m=float(pair.te_m[e, j]),
-    )
+        box_px=float(pe.box_corner_reprojection_error_px(R_e[e], t_e[e], P_g[:3, :3], P_g[:3, 3], case.img.intrinsics.K,
+                                                         case.model.bbox_min, case.model.bbox_size, syms)),
+    )  # fmt: skip
     if do_vsd:
         rec["vsd"] = errs["vsd"][e, j].tolist()
     return rec

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
@@ -9,6 +10,7 @@ import numpy as np
 import trimesh
 
 from posekit.datasets.objects.meshes import Color, _assemble, _material, _part, _revolve, _tube
+from posekit.geometry.rim import rim_of_mesh
 from posekit.types import ObjectModel
 
 
@@ -71,7 +73,7 @@ def _tableware(
         parts = [_part(_revolve(profile, sections), color)]
         if handle is not None:
             parts.append(_part(_handle(*handle), color))
-        return _assemble(
+        model = _assemble(
             obj_id,
             name,
             parts,
@@ -83,5 +85,7 @@ def _tableware(
                 "up_axis": [0.0, 0.0, 1.0],
             },
         )
+        rim = rim_of_mesh(model.vertices).to_dict()  # graspers.rim reads it (a handle hides the box's rim)
+        return dataclasses.replace(model, annotations={**model.annotations, "rim": rim})
 
     return build

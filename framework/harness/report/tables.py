@@ -367,3 +367,36 @@ def symmetric_add_note(
         "wrong, and ADD reads low or 0 however good the estimates are. Read ADD-S for symmetric objects (it "
         "takes the closest model point), and AR, MSSD and MSPD, which honour the symmetries."
     )
+
+
+#: The below-threshold ratios the pose-parameter table shows: (metrics key, threshold, header).
+_BELOW_COLUMNS = (
+    [("re_deg", t, f"re < {t:g}°") for t in (5, 10, 20)]
+    + [("te_mm", t, f"te < {t:g} mm") for t in (10, 20, 50)]
+    + [("box_px", t, f"box < {t:g} px") for t in (5, 10, 20)]
+)
+
+
+def pose_parameter_table(pipelines: Mapping[str, Mapping[str, Any]]) -> Table:
+    """Paper 003's errors (symmetry-aware) per pipeline: medians and the below-threshold ratios over the targets."""
+    rows = []
+    for name, entry in pipelines.items():
+        pp = entry.get("pose_parameters")
+        row = [Cell(name)]
+        if not isinstance(pp, Mapping):
+            why = "pose_parameters is not in this pipeline's metrics (an older metrics.json)"
+            rows.append(row + [Cell(None, why, align="right")] * (3 + len(_BELOW_COLUMNS)))
+            continue
+        for key in ("re_deg_median", "te_mm_median", "box_px_median"):
+            v = pp.get(key)
+            row.append(Cell(_fmt_1(v), value=float(v), align="right") if _is_number(v)
+                       else Cell(None, "no estimate matched a target", align="right"))  # fmt: skip
+        below = pp.get("below") or {}
+        for key, t, _ in _BELOW_COLUMNS:
+            v = (below.get(key) or {}).get(f"{t:g}")
+            row.append(Cell(_fmt_recall(v), value=float(v), align="right") if _is_number(v)
+                       else Cell(None, "no targets", align="right"))  # fmt: skip
+        rows.append(row)
+    headers = ["Pipeline", "re median (°)", "te median (mm)", "box median (px)", *[h for *_, h in _BELOW_COLUMNS]]
+    better: list[str | None] = [None, "low", "low", "low", *["high"] * len(_BELOW_COLUMNS)]
+    return Table("pose-parameters", headers, rows, better)

@@ -29,6 +29,7 @@ from posekit.harness.report.tables import (
     Table,
     collect_errors,
     per_object_table,
+    pose_parameter_table,
     stage_table,
     summary_table,
     symmetric_add_note,
@@ -115,10 +116,17 @@ def _errors_html(rows: list[ErrorRow], totals: dict[str, int]) -> str:
     return "\n".join(out)
 
 
+_POSE_PARAMETERS_INTRO = (
+    "The model-free measures of paper 003 (§3.5): geodesic rotation error, translation error and the mean "
+    "reprojection error of the 3-D box corners, symmetry-aware, for each target's best-scored estimate; the "
+    "ratios are the share of all targets below the threshold (a target without an estimate counts as above)."
+)
+
 _SECTIONS = [
     ("latency", "Accuracy against latency"),
     ("cdf", "Error distributions"),
     ("per_object", "Per object"),
+    ("pose_parameters", "Pose-parameter errors (paper 003)"),
     ("stages", "Time per stage"),
     ("samples", "Overlays: sample frames"),
     ("worst", "Overlays: worst estimates"),
@@ -168,6 +176,8 @@ def render_markdown(ctx: ReportContext, tables: dict[str, Table], images: list[R
         remarks = ctx.notes.get(section, [])
         if section == "per_object":
             out += [f"## {heading}", "", table_markdown(tables["per_object"]), ""]
+        elif section == "pose_parameters":
+            out += [f"## {heading}", "", _POSE_PARAMETERS_INTRO, "", table_markdown(tables["pose_parameters"]), ""]
         elif section == "stages":
             out += [f"## {heading}", "", "Median ms per node.", "", table_markdown(tables["stages"]), ""]
         elif imgs or remarks:
@@ -213,11 +223,13 @@ def render_html(ctx: ReportContext, tables: dict[str, Table], images: list[Repor
     for section, heading in _SECTIONS:
         imgs = [im for im in images if im.section == section]
         remarks = ctx.notes.get(section, [])
-        if section not in ("per_object", "stages") and not imgs and not remarks:
+        if section not in ("per_object", "pose_parameters", "stages") and not imgs and not remarks:
             continue
         out.append(f"<h2>{esc(heading)}</h2>")
         if section == "per_object":
             out.append(table_html(tables["per_object"]))
+        if section == "pose_parameters":
+            out += [f"<p>{esc(_POSE_PARAMETERS_INTRO)}</p>", table_html(tables["pose_parameters"])]
         if section == "stages":
             out += ["<p>Median ms per node.</p>", table_html(tables["stages"])]
         if section in _SECTION_INTRO and imgs:
@@ -311,6 +323,7 @@ def write_reports(
         "summary": summary_table(pipelines),
         "stages": stage_table(pipelines),
         "per_object": per_object_table(pipelines, models, evaluations, ctx.names),
+        "pose_parameters": pose_parameter_table(pipelines),
     }
     say("drawing plots")
     images = [im for build in (_latency_image, _cdf_images, _per_object_image, _stage_image) for im in build(ctx)]

@@ -1,0 +1,172 @@
+"""A pinch on the rim of a plate, bowl or cup from its estimated pose (paper 003's tableware collection).
+
+Paper 003 grasps tableware by its open upper rim (§3.3: the rim normals "tend to align in a
+consistent direction when the object is placed on a table"). The rim is the model's ``rim``
+annotation (:mod:`posekit.geometry.rim`, object frame +z up; the object library's tableware
+carries it), else the top of the model's box; without a model (``estimators.grid_transformer``
+is model-free) it is the circle of radius ½ · min(size_x, size_y) at the top of the estimated
+box ``size_m``, centred on the object frame (the box-centred frames the network is trained on).
+Candidates sit at ``rim_points`` angles round the rim. For a bowl or cup the gripper comes down
+the rim normal (the object's +z) with its fingers either side of the wall, closing radially
+across it. A plate's low rim gets an edge pinch instead: the gripper comes in horizontally
+towards the centre and closes vertically on the lip, its lower finger ``support_margin_m`` above
+the table. Cups keep ``handle_clearance_deg`` away from their handle (the frame's ±x).
+Candidates outside the reach sphere, or refused by the ``posekit_grasp_reachability`` hook, are
+dropped; the rest are ranked by approach verticality, then by nearness to the robot.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from posekit.geometry.frames import gravity_in_camera, robot_in_camera
+from posekit.geometry.rim import Rim, rim_of_box
+from posekit.stages import Grasper, Models, ReachSettings, StageParams
+from posekit.types import Frame, Grasp, PoseHypothesis
+
+__all__ = ["RimGrasper", "edge_candidates", "rim_candidates"]
+
+
+def rim_candidates(rim: Rim, angles_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """TCP positions (K, 3) on the rim and radial closing directions (K, 3), object frame.
+
+    ``angles_rad``: (K,) round the +z axis from +x.
+    """
+    radial = np.stack([np.cos(angles_rad), np.sin(angles_rad), np.zeros_like(angles_rad)], axis=1)
+    return rim.centre + rim.radius_m * radial, radial
+
+
+def edge_candidates(
+    rim: Rim, angles_rad: np.ndarray, *, outside_m: float, opening_m: float, finger_m: float, clearance_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """An edge pinch of a low rim (a plate): TCPs (K, 3) and inward approach directions (K, 3), object frame.
+
+    The gripper comes in horizontally towards the centre, its fingers closing vertically on the
+    rim's lip: the lower finger under the lip, ``clearance_m`` above the support (the object's
+    bottom), the TCP ``outside_m`` beyond the rim's middle.
+    """
+    radial = np.stack([np.cos(angles_rad), np.sin(angles_rad), np.zeros_like(angles_rad)], axis=1)
+    tcp = rim.centre + (rim.radius_m + outside_m) * radial
+    tcp[:, 2] = rim.centre[2] - rim.height_m + clearance_m + finger_m + 0.5 * opening_m
+    return tcp, -radial
+
+
+class RimGrasper(Grasper):
+    """A pinch across the rim wall of bowls and cups, an edge pinch for plates, approached along the rim normal."""
+
+    class Params(StageParams, ReachSettings):
+        rim_points: int = Field(16, ge=1, le=360, description="candidate angles round the rim")
+        opening_m: float = Field(0.03, gt=0, description="finger opening centred on the wall, m (fingers either side)")
+        pregrasp_offset_m: float = Field(0.10, ge=0, description="pre-grasp distance above the rim, m")
+        edge_below_m: float = Field(
+            0.04, ge=0, description="rims lower than this get the edge pinch (a plate): the finger depth, m"
+        )
+        edge_opening_m: float = Field(0.02, gt=0, description="edge pinch: finger opening across the lip, m")
+        edge_outside_m: float = Field(0.014, description="edge pinch: the TCP this far outside the rim's middle, m")
+        finger_thickness_m: float = Field(0.01, gt=0, description="edge pinch: the lower finger's thickness, m")
+        support_margin_m: float = Field(
+            0.003, ge=0, description="edge pinch: lower finger clearance above the table, m"
+        )
+        handle_clearance_deg: float = Field(
+            45.0, ge=0, le=90, description="cups: no candidate within this of the handle axis (the frame's ±x), deg"
+        )
+        max_tilt_deg: float = Field(
+            30.0, ge=0, le=90, description="the rim normal must be within this of the vertical, deg (a lying cup: none)"
+        )
+
+    requires = frozenset()
+
+    def plan(self, *, frame: Frame, poses: list[PoseHypothesis], models: Models) -> list[Grasp]:
+        p = self.params
+        gravity = gravity_in_camera(frame, p.gravity_cam)
+        robot = robot_in_camera(frame, p.robot_cam)
+        out: list[Grasp] = []
+        for pose in poses:
+            shape = self._shape(pose, models)
+            if shape is not None:
+                out.extend(self._plan_one(frame, pose, *shape, gravity, robot))
+        return out
+
+    @staticmethod
+    def _shape(pose: PoseHypothesis, models: Models) -> tuple[Rim, str] | None:
+        """The rim and the category: the model's ``rim`` annotation or its box, else the estimate's size."""
+        model = models.get(pose.obj_id)
+        if model is not None:
+            ann = model.annotations.get("rim")
+            rim = Rim.from_dict(ann) if isinstance(ann, dict) else rim_of_box(model.bbox_size, model.center)
+            return rim, str(model.annotations.get("category", model.name or ""))
+        extra = pose.diagnostics.extra
+        if "size_m" not in extra:
+            return None
+        return rim_of_box(np.asarray(extra["size_m"], dtype=float), np.zeros(3)), str(extra.get("category", ""))
+
+    def _plan_one(
+        self, frame: Frame, pose: PoseHypothesis, rim: Rim, category: str, gravity: np.ndarray, robot: np.ndarray
+    ) -> list[Grasp]:  # fmt: skip
+        p = self.params
+        R, t = pose.cam_from_obj[:3, :3], pose.cam_from_obj[:3, 3]
+        approach = -R[:, 2]  # down the rim normal
+        if approach @ gravity < np.cos(np.radians(p.max_tilt_deg)):
+            return []
+        angles = np.arange(p.rim_points) * (2 * np.pi / p.rim_points)
+        if "cup" in category or category.startswith("mug"):
+            off_axis = np.degrees(np.abs(np.arctan2(np.sin(angles), np.abs(np.cos(angles)))))  # 0 on ±x
+            angles = angles[off_axis >= p.handle_clearance_deg - 1e-9]
+        if rim.height_m < p.edge_below_m:  # a plate: come in horizontally under the lip, close vertically
+            tcp_obj, approach_obj = edge_candidates(
+                rim, angles, outside_m=p.edge_outside_m, opening_m=p.edge_opening_m,
+                finger_m=p.finger_thickness_m, clearance_m=p.support_margin_m,
+            )  # fmt: skip
+            approaches, closing = approach_obj @ R.T, np.tile(R[:, 2], (len(angles), 1))
+            width = p.edge_opening_m
+        else:  # a bowl or cup: down the rim normal, fingers either side of the wall, closing radially
+            tcp_obj, radial_obj = rim_candidates(rim, angles)
+            approaches, closing = np.tile(approach, (len(angles), 1)), radial_obj @ R.T
+            width = p.opening_m
+        tcp = tcp_obj @ R.T + t
+        pre = tcp - approaches * p.pregrasp_offset_m
+        reach = np.array([self.reachability(frame, tcp[k], approaches[k : k + 1], bool(
+            max(np.linalg.norm(tcp[k] - robot), np.linalg.norm(pre[k] - robot)) <= p.reach_radius_m))[0]
+            for k in range(len(tcp))])  # fmt: skip
+        near = -np.linalg.norm(tcp - robot, axis=1)
+        score = pose.score * reach * 0.5 * (1.0 + approaches @ gravity)
+        order = [k for k in np.lexsort((-near, -score)) if reach[k] > 0]
+        inverse = np.linalg.inv(pose.cam_from_obj)
+        grasps = []
+        for k in order:
+            cam_from_gripper = np.eye(4)
+            a = approaches[k]
+            cam_from_gripper[:3, :3] = np.stack([closing[k], np.cross(a, closing[k]), a], axis=1)
+            cam_from_gripper[:3, 3] = tcp[k]
+            pre_pose = cam_from_gripper.copy()
+            pre_pose[:3, 3] = pre[k]
+            grasps.append(
+                Grasp(
+                    obj_id=pose.obj_id,
+                    cam_from_gripper=cam_from_gripper,
+                    approach=a,
+                    width=width,
+                    score=float(score[k]),
+                    pre_grasp_cam_from_gripper=pre_pose,
+                    base_from_gripper=None if frame.base_from_cam is None else frame.base_from_cam @ cam_from_gripper,
+                    obj_from_gripper=inverse @ cam_from_gripper,
+                )
+            )
+        return grasps
+
+    @staticmethod
+    def contract_scene() -> Any:
+        """The default scene: its box's estimate carries a size, as the grid transformer's do."""
+        import dataclasses
+
+        from posekit.testing.scenes import default_scene
+        from posekit.types import PoseDiagnostics
+
+        scene = default_scene()
+        size = scene.models[1].bbox_size.tolist()
+        poses = [dataclasses.replace(h, diagnostics=PoseDiagnostics(extra={"size_m": size, "category": "bowl"}))
+                 for h in scene.poses]  # fmt: skip
+        return dataclasses.replace(scene, poses=poses)

@@ -1,0 +1,112 @@
+"""graspers.rim: a rim pinch on tableware from its pose, checked by the harness's grasp outcome on the true mesh."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from posekit.datasets.models import sample_points
+from posekit.datasets.objects.library import get_object
+from posekit.geometry.rim import rim_of_mesh
+from posekit.geometry.se3 import from_euler_xyz_deg, make_transform
+from posekit.metrics.grasp import check_parallel
+from posekit.plugins.graspers.rim import RimGrasper
+from posekit.testing.scenes import default_scene
+from posekit.types import PoseDiagnostics, PoseHypothesis
+
+DOWN = (0.0, 0.0, 1.0)  # a camera looking straight down: gravity along its +z
+
+
+def _upright(z_m: float = 0.6, tilt_deg: float = 0.0) -> np.ndarray:
+    """cam_from_obj of an upright object under a downward camera: the object's +z towards the camera."""
+    return make_transform(from_euler_xyz_deg([180.0 + tilt_deg, 0.0, 20.0]), [0.03, -0.02, z_m])
+
+
+@pytest.mark.parametrize("name", ["bowl_medium", "bowl_small", "cup_mug", "cup_yunomi", "plate_medium"])
+def test_every_rim_grasp_of_an_exact_pose_works_on_the_real_object(name: str) -> None:
+    model = get_object(name, 1)
+    pose = PoseHypothesis(obj_id=1, cam_from_obj=_upright())
+    grasper = RimGrasper({"gravity_cam": DOWN, "robot_cam": (0.0, 0.0, 0.0)})
+    frame = default_scene().frame
+    grasps = grasper.plan(frame=frame, poses=[pose], models={1: model})
+    assert len(grasps) >= 8
+    pts, _ = sample_points(model, 20000, np.random.default_rng(0))
+    ok = [check_parallel(g, pts, pose.cam_from_obj, np.array(DOWN)) for g in grasps]
+    assert all(o.success for o in ok), [o.reason for o in ok if not o.success][:3]
+    if name.startswith("plate"):
+        return  # the edge pinch: test_plates_get_an_edge_pinch_under_the_lip
+    g = grasps[0]
+    np.testing.assert_allclose(g.approach, [0.0, 0.0, 1.0], atol=1e-9)  # down the rim normal
+    np.testing.assert_allclose(g.pre_grasp_cam_from_gripper[:3, 3], g.cam_from_gripper[:3, 3] - [0, 0, 0.10], atol=1e-9)
+    # the TCP is on the rim circle, its closing direction radial
+    local = g.obj_from_gripper
+    assert local is not None
+    rim = rim_of_mesh(model.vertices)
+    assert rim.radius_m == pytest.approx(
+        0.5 * min(model.bbox_size[:2]), abs=0.004
+    )  # the wall's middle, not its outside
+    assert np.hypot(*(local[:2, 3] - rim.centre[:2])) == pytest.approx(rim.radius_m, abs=1e-9)
+    radial = (local[:2, 3] - rim.centre[:2]) / rim.radius_m
+    assert abs(local[:2, 0] @ radial) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_cups_keep_away_from_the_handle_and_plates_lift_the_tcp() -> None:
+    grasper = RimGrasper({"gravity_cam": DOWN, "robot_cam": (0.0, 0.0, 0.0), "rim_points": 8})
+    frame = default_scene().frame
+    pose = PoseHypothesis(obj_id=1, cam_from_obj=_upright())
+    mug = grasper.plan(frame=frame, poses=[pose], models={1: get_object("cup_mug", 1)})
+    centre = rim_of_mesh(get_object("cup_mug", 1).vertices).centre
+    angles = [np.degrees(np.arctan2(*(g.obj_from_gripper[1::-1, 3] - centre[1::-1]))) % 360 for g in mug]
+    assert sorted(round(a) for a in angles) == [45, 90, 135, 225, 270, 315]  # not 0° or 180° (the handle axis)
+
+
+def test_plates_get_an_edge_pinch_under_the_lip() -> None:
+    grasper = RimGrasper({"gravity_cam": DOWN, "robot_cam": (0.0, 0.0, 0.0), "rim_points": 8})
+    pose = PoseHypothesis(obj_id=1, cam_from_obj=_upright())
+    plate = get_object("plate_medium", 1)
+    grasps = grasper.plan(frame=default_scene().frame, poses=[pose], models={1: plate})
+    assert len(grasps) == 8
+    for g in grasps:
+        local = g.obj_from_gripper
+        assert abs(local[2, 2]) < 1e-9 and abs(local[2, 0]) == pytest.approx(
+            1.0
+        )  # horizontal approach, closing along z
+        radial = local[:2, 3] / np.linalg.norm(local[:2, 3])
+        assert local[:2, 2] @ radial == pytest.approx(-1.0)  # towards the centre
+        bottom = plate.bbox_min[2]
+        assert local[2, 3] == pytest.approx(bottom + 0.003 + 0.01 + 0.01, abs=1e-9)  # lower finger 3 mm up
+        assert g.width == pytest.approx(0.02)
+
+
+def test_without_a_model_the_estimated_size_is_used_and_a_lying_cup_gets_none() -> None:
+    grasper = RimGrasper({"gravity_cam": DOWN, "robot_cam": (0.0, 0.0, 0.0)})
+    frame = default_scene().frame
+    bowl = get_object("bowl_medium", 1)
+    extra = {"size_m": bowl.bbox_size.tolist(), "category": "bowl_medium"}
+    pose = PoseHypothesis(obj_id=1, cam_from_obj=_upright(), diagnostics=PoseDiagnostics(extra=extra))
+    free = grasper.plan(frame=frame, poses=[pose], models={})
+    with_model = grasper.plan(frame=frame, poses=[pose], models={1: bowl})
+    assert len(free) == len(with_model) == 16
+    np.testing.assert_allclose(free[0].cam_from_gripper, with_model[0].cam_from_gripper, atol=5e-3)  # box ≈ mesh rim
+    lying = PoseHypothesis(obj_id=1, cam_from_obj=_upright(tilt_deg=90.0), diagnostics=PoseDiagnostics(extra=extra))
+    assert grasper.plan(frame=frame, poses=[lying], models={}) == []
+    no_size = PoseHypothesis(obj_id=1, cam_from_obj=_upright())
+    assert grasper.plan(frame=frame, poses=[no_size], models={}) == []
+    far = RimGrasper({"gravity_cam": DOWN, "robot_cam": (0.0, 0.0, 0.0), "reach_radius_m": 0.3})
+    assert far.plan(frame=frame, poses=[pose], models={1: bowl}) == []
+
+
+def test_the_library_annotates_the_rim_and_it_survives_bop_files(tmp_path) -> None:
+    from posekit.datasets.bop import BopDataset
+    from posekit.datasets.synth import generate
+    from posekit.geometry.rim import Rim
+
+    mug = get_object("cup_mug", 1)
+    rim = Rim.from_dict(mug.annotations["rim"])
+    assert rim.centre[0] < mug.center[0] - 0.005  # the handle at +x pushes the box centre off the rim's
+    generate("tableware", tmp_path / "t", scenes=1, frames=1, seed=0)
+    read = BopDataset(tmp_path / "t").models()
+    stored = [m for m in read.values() if m.annotations.get("category") == "cup" and "rim" in m.annotations]
+    assert len(stored) == 4  # the four cups of the scenario
+    centres = [Rim.from_dict(m.annotations["rim"]).centre for m in stored]
+    assert min(np.abs(c - rim.centre).max() for c in centres) < 1e-6
