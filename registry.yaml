@@ -72,6 +72,20 @@ methods:
     requires: [depth, mesh]
     summary: Training-free detector - RANSAC support planes removed, depth-edge-aware clusters, classes by model size then colour.
 
+  - name: detectors.depth_segments
+    stage: detector
+    entry: posekit.plugins.detectors.depth_segments:DepthSegmentDetector
+    paper: "003"
+    requires: [depth]
+    summary: Class-agnostic, training-free masks - RANSAC support planes removed, regions cut at depth jumps and concave creases.
+
+  - name: estimators.grid_transformer
+    stage: estimator
+    entry: posekit.plugins.estimators.grid_transformer:GridTransformerEstimator
+    paper: "003"
+    requires: [depth, mask]
+    summary: Model-free pose - a depth-normal grid and rim points from the mask, a transformer regressing rotation, translation, size and category (ONNX Runtime).
+
   - name: estimators.pnp
     stage: estimator
     entry: posekit.plugins.estimators.pnp:PnPEstimator
@@ -120,6 +134,13 @@ methods:
     paper: "001"
     requires: [mesh]
     summary: Grasp points and normals annotated on the model, moved by the pose; pre-grasp 10 cm out along the normal, most vertical reachable first.
+
+  - name: graspers.rim
+    stage: grasper
+    entry: posekit.plugins.graspers.rim:RimGrasper
+    paper: "003"
+    requires: []
+    summary: A pinch across the rim wall of bowls and cups (an edge pinch for plates), down the rim normal, from the pose and the model's or estimated size.
 
   - name: detectors.yolo_onnx
     stage: detector
