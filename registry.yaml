@@ -86,6 +86,20 @@ methods:
     requires: [depth, mask]
     summary: Model-free pose - a depth-normal grid and rim points from the mask, a transformer regressing rotation, translation, size and category (ONNX Runtime).
 
+  - name: detectors.sam_onnx
+    stage: detector
+    entry: posekit.plugins.detectors.sam_onnx:SamOnnxDetector
+    paper: "003"
+    requires: [rgb]
+    summary: Prompted by upstream boxes - masks from a user's Segment Anything export (image encoder + prompt decoder ONNX pair), one decoder run per box.
+
+  - name: detectors.openvocab_onnx
+    stage: detector
+    entry: posekit.plugins.detectors.openvocab_onnx:OpenVocabOnnxDetector
+    paper: "003"
+    requires: [rgb]
+    summary: Boxes named by text from a user's open-vocabulary detector export (OWL-ViT / YOLO-World image graph), the prompts' embeddings precomputed in a side file.
+
   - name: estimators.pnp
     stage: estimator
     entry: posekit.plugins.estimators.pnp:PnPEstimator

@@ -175,11 +175,13 @@ class Pipeline:
 
 def _call_stage(stage: Stage, frame: Frame, upstream: list[list[Any]], models: Models) -> list[Any]:
     kind = stage.kind
-    if kind == "detector":
-        return stage.detect(frame=frame, models=models)  # type: ignore[attr-defined]
     if kind == "selector":
         return stage.select(frame=frame, inputs=upstream, models=models)  # type: ignore[attr-defined]
     merged = [item for group in upstream for item in group]  # fan-in: concatenation
+    if kind == "detector":
+        if stage.consumes == "detections":  # a prompted detector (a segmenter fed with boxes)
+            return stage.detect(frame=frame, models=models, detections=merged)  # type: ignore[attr-defined]
+        return stage.detect(frame=frame, models=models)  # type: ignore[attr-defined]
     if kind == "estimator":
         return stage.estimate(frame=frame, detections=merged, models=models)  # type: ignore[attr-defined]
     if kind == "refiner":

@@ -197,6 +197,7 @@ class Stage:
         if impl is None or getattr(impl, "_posekit_checked", False):
             return
         upstream_arg = {
+            "detect": "detections",  # a prompted detector's; none for the others
             "estimate": "detections",
             "refine": "hypotheses",
             "plan": "poses",
@@ -278,11 +279,16 @@ def _checked(impl: Callable[..., Any], upstream_arg: str | None) -> Callable[...
 
 
 class Detector(Stage):
-    """Finds object instances in a frame: ``detect(frame=, models=) -> list[Detection]``."""
+    """Finds object instances in a frame: ``detect(frame=, models=) -> list[Detection]``.
+
+    A *prompted* detector (a segmenter prompted by boxes, such as ``detectors.sam_onnx``) sets
+    ``consumes = "detections"``: its pipeline node takes inputs, and it is called as
+    ``detect(frame=, models=, detections=)`` with the upstream detections.
+    """
 
     kind = "detector"
     produces = "detections"
-    consumes = None
+    consumes: ClassVar[str | None] = None
     _call_name = "detect"
 
     def detect(self, *, frame: Frame, models: Models) -> list[Detection]:

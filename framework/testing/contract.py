@@ -61,6 +61,9 @@ def _call(
         frame = frame.without_gt()
     models = scene.models
     kind = stage.kind
+    if kind == "detector" and stage.consumes == "detections":  # prompted by upstream boxes
+        dets = scene.detections if upstream is None else upstream
+        return stage.detect(frame=frame, models=models, detections=dets)  # type: ignore[attr-defined]
     if kind == "detector":
         return stage.detect(frame=frame, models=models)  # type: ignore[attr-defined]
     if kind == "estimator":

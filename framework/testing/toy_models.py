@@ -21,9 +21,22 @@ __all__ = [
     "contract_dir",
     "letterboxed_xyxy",
     "write_grid_folder",
+    "write_openvocab_model",
     "write_rotation_folder",
+    "write_sam_pair",
     "write_toy_pose_model",
 ]
+
+
+def _save_graph(graph: Any, path: str | os.PathLike[str]) -> None:
+    """An opset-17 model of ``graph``, checked and written to ``path``."""
+    import onnx
+    from onnx import helper
+
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
 
 
 class LazyParams:
@@ -138,7 +151,6 @@ def write_rotation_folder(
     Returns:
         The folder.
     """
-    import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     folder = Path(folder)
@@ -164,10 +176,7 @@ def write_rotation_folder(
         [helper.make_tensor_value_info("rotations", TensorProto.FLOAT, ["N", c, 9])],
         initializer=inits,
     )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    onnx.checker.check_model(model)
-    onnx.save(model, str(folder / "model.onnx"))
+    _save_graph(graph, folder / "model.onnx")
     doc = {
         "format": "posekit-model/1",
         "kind": "rotation",
@@ -196,7 +205,6 @@ def write_grid_folder(
     Args:
         rotations: (C, 3, 3) the nine numbers answered for each class; classes: (name, obj_id) per class index.
     """
-    import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     folder = Path(folder)
@@ -242,10 +250,7 @@ def write_grid_folder(
          for n, shape in (("rotation", (c, 9)), ("translation", (3,)), ("size", (3,)), ("logits", (c,)))],
         initializer=inits,
     )  # fmt: skip
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    onnx.checker.check_model(model)
-    onnx.save(model, str(folder / "model.onnx"))
+    _save_graph(graph, folder / "model.onnx")
     doc = {
         "format": "posekit-model/1",
         "kind": "grid-transformer",
@@ -254,3 +259,118 @@ def write_grid_folder(
     }
     (folder / "model.json").write_text(json.dumps(doc, indent=2) + "\n")
     return folder
+
+
+def write_sam_pair(folder: str | os.PathLike[str], *, image_size: int = 64) -> tuple[Path, Path]:
+    """A toy Segment Anything export: ``encoder.onnx`` and ``decoder.onnx`` in segment-anything's layout.
+
+    The encoder maps the image to (1, 256, 4, 4) embeddings (its mean, broadcast). The decoder's
+    mask logits are positive exactly inside the prompt box (points labelled 2 and 3, in the
+    resized image's pixels, mapped back by ``image_size`` / max(orig_im_size)), at the original
+    size; its IoU prediction is 0.9.
+    """
+    from onnx import TensorProto, helper, numpy_helper
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    f = TensorProto.FLOAT
+
+    def const(name: str, value: Any, dtype: Any = np.float32) -> Any:
+        return numpy_helper.from_array(np.asarray(value, dtype=dtype), name)
+
+    enc_nodes = [
+        helper.make_node("ReduceMean", ["image"], ["m"], keepdims=1),  # (1, 1, 1, 1)
+        helper.make_node("Expand", ["m", "emb_shape"], ["image_embeddings"]),
+    ]
+    enc = helper.make_graph(enc_nodes, "toy_sam_encoder",
+                            [helper.make_tensor_value_info("image", f, [1, 3, image_size, image_size])],
+                            [helper.make_tensor_value_info("image_embeddings", f, [1, 256, 4, 4])],
+                            initializer=[const("emb_shape", [1, 256, 4, 4], np.int64)])  # fmt: skip
+    nodes = [
+        helper.make_node("ReduceMax", ["orig_im_size"], ["long"], keepdims=1),  # (1,)
+        helper.make_node("Div", ["size", "long"], ["scale"]),
+        helper.make_node("Div", ["point_coords", "scale"], ["pts"]),  # (1, P, 2) original px
+        helper.make_node("Gather", ["pts", "i0"], ["p0"], axis=1),  # (1, 2) top-left
+        helper.make_node("Gather", ["pts", "i1"], ["p1"], axis=1),  # (1, 2) bottom-right
+        helper.make_node("Gather", ["p0", "i0"], ["x0"], axis=1),
+        helper.make_node("Gather", ["p0", "i1"], ["y0"], axis=1),
+        helper.make_node("Gather", ["p1", "i0"], ["x1"], axis=1),
+        helper.make_node("Gather", ["p1", "i1"], ["y1"], axis=1),
+        helper.make_node("Gather", ["orig_im_size", "i0"], ["h"], axis=0),
+        helper.make_node("Gather", ["orig_im_size", "i1"], ["w"], axis=0),
+        helper.make_node("Range", ["zero", "h", "one"], ["ys"]),  # (H,)
+        helper.make_node("Range", ["zero", "w", "one"], ["xs"]),  # (W,)
+        helper.make_node("Sub", ["xs", "x0"], ["ax"]), helper.make_node("Sub", ["x1", "xs"], ["bx"]),
+        helper.make_node("Min", ["ax", "bx"], ["lx"]),  # (W,): ≥ 0 inside the box's columns
+        helper.make_node("Sub", ["ys", "y0"], ["ay"]), helper.make_node("Sub", ["y1", "ys"], ["by"]),
+        helper.make_node("Min", ["ay", "by"], ["ly0"]),  # (H,)
+        helper.make_node("Unsqueeze", ["ly0", "axis1"], ["ly"]),  # (H, 1)
+        helper.make_node("Min", ["lx", "ly"], ["l"]),  # (H, W)
+        helper.make_node("Add", ["l", "half"], ["logit"]),
+        helper.make_node("Unsqueeze", ["logit", "axes01"], ["masks"]),  # (1, 1, H, W)
+        helper.make_node("ReduceSum", ["point_labels"], ["lab"], keepdims=1),  # uses the labels: (1, 1)
+        helper.make_node("Mul", ["lab", "zero2"], ["z"]),
+        helper.make_node("Add", ["z", "iou"], ["iou_predictions"]),
+    ]  # fmt: skip
+    inits = [const("size", [float(image_size)]), const("i0", 0, np.int64), const("i1", 1, np.int64),
+             const("zero", 0.0), const("one", 1.0), const("half", 0.5), const("axes01", [0, 1], np.int64),
+             const("axis1", [1], np.int64),
+             const("zero2", [[0.0]]), const("iou", [[0.9]])]  # fmt: skip
+    ins = [helper.make_tensor_value_info("image_embeddings", f, [1, 256, 4, 4]),
+           helper.make_tensor_value_info("point_coords", f, [1, "P", 2]),
+           helper.make_tensor_value_info("point_labels", f, [1, "P"]),
+           helper.make_tensor_value_info("mask_input", f, [1, 1, 256, 256]),
+           helper.make_tensor_value_info("has_mask_input", f, [1]),
+           helper.make_tensor_value_info("orig_im_size", f, [2])]  # fmt: skip
+    outs = [helper.make_tensor_value_info("masks", f, [1, 1, "H", "W"]),
+            helper.make_tensor_value_info("iou_predictions", f, [1, 1])]  # fmt: skip
+    dec = helper.make_graph(nodes, "toy_sam_decoder", ins, outs, initializer=inits)
+    paths = []
+    for graph, name in ((enc, "encoder.onnx"), (dec, "decoder.onnx")):
+        _save_graph(graph, folder / name)
+        paths.append(folder / name)
+    return paths[0], paths[1]
+
+
+def write_openvocab_model(
+    folder: str | os.PathLike[str], *, boxes: Sequence[Sequence[float]], labels: Sequence[str], size: int = 64,
+    dim: int = 8,
+) -> tuple[Path, Path]:  # fmt: skip
+    """A toy open-vocabulary detector: ``model.onnx`` (OWL-ViT's layout) and ``prompts.npz`` (its text embeddings).
+
+    Box n (normalised cx, cy, w, h) carries the visual embedding of prompt n; each prompt's
+    embedding is a unit vector, and the logit of box n for prompt c is 10 (v_n · t_c) − 5: box n
+    scores high for prompt n only, through the embeddings given at run time.
+    """
+    from onnx import TensorProto, helper, numpy_helper
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    n, c = len(boxes), len(labels)
+    text = np.eye(c, dim, dtype=np.float32)
+    visual = np.eye(n, dim, dtype=np.float32)[None]  # (1, N, D)
+    nodes = [
+        helper.make_node("ReduceMean", ["pixel_values"], ["m"], keepdims=0),
+        helper.make_node("Mul", ["m", "zero"], ["z"]),
+        helper.make_node("Add", ["boxes", "z"], ["pred_boxes"]),
+        helper.make_node("Transpose", ["text_embeddings"], ["tt"], perm=[0, 2, 1]),  # (1, D, C)
+        helper.make_node("MatMul", ["visual", "tt"], ["dot"]),  # (1, N, C)
+        helper.make_node("Mul", ["dot", "ten"], ["scaled"]),
+        helper.make_node("Sub", ["scaled", "five"], ["logits0"]),
+        helper.make_node("Add", ["logits0", "z"], ["logits"]),
+    ]
+    consts = {"boxes": np.asarray(boxes, np.float32)[None], "visual": visual, "zero": np.float32(0.0),
+              "ten": np.float32(10.0), "five": np.float32(5.0)}  # fmt: skip
+    inits = [numpy_helper.from_array(v, k) for k, v in consts.items()]
+    f = TensorProto.FLOAT
+    graph = helper.make_graph(
+        nodes, "toy_openvocab",
+        [helper.make_tensor_value_info("pixel_values", f, [1, 3, size, size]),
+         helper.make_tensor_value_info("text_embeddings", f, [1, "C", dim])],
+        [helper.make_tensor_value_info("pred_boxes", f, [1, n, 4]),
+         helper.make_tensor_value_info("logits", f, [1, n, "C"])],
+        initializer=inits,
+    )  # fmt: skip
+    _save_graph(graph, folder / "model.onnx")
+    np.savez(folder / "prompts.npz", embeddings=text, labels=np.array(list(labels)))
+    return folder / "model.onnx", folder / "prompts.npz"
