@@ -117,8 +117,8 @@ class EvalResult:
             targets).
         per_estimate: for each evaluated estimate, its errors against the GT instance of the same
             object with the smallest MSSD: keys scene_id, im_id, obj_id, score, gt_index, mssd_m,
-            mspd_px, add_m, adi_m, re_deg (symmetry-aware), te_m, box_px (paper 003 eq. 3, symmetry-aware)
-            and vsd (list over τ, when computed).
+            mspd_px, add_m, adi_m, re_deg (symmetry-aware), te_m, box_px (paper 003 eq. 3, symmetry-aware),
+            gt_valid (whether that GT instance is a target) and vsd (list over τ, when computed).
             When every GT is a diameter or more away, the one with the nearest centre is used and
             its real errors are reported (matching used ∞); ``gt_index`` is None when the image
             has no GT of that object.

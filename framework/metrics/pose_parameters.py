@@ -27,8 +27,8 @@ def _best_per_target(per_estimate: Sequence[Mapping[str, Any]]) -> list[Mapping[
     """The highest-scored estimate matched to each GT instance (scene, image, object, GT index)."""
     best: dict[tuple[int, int, int, int], Mapping[str, Any]] = {}
     for e in per_estimate:
-        if e.get("gt_index") is None or e.get("re_deg") is None:
-            continue
+        if e.get("gt_index") is None or e.get("re_deg") is None or e.get("gt_valid") is False:
+            continue  # no GT of its object, or one that is not a target (too little of it visible)
         key = (int(e["scene_id"]), int(e["im_id"]), int(e["obj_id"]), int(e["gt_index"]))
         if key not in best or e["score"] > best[key]["score"]:
             best[key] = e

@@ -460,7 +460,11 @@ def _evaluate_cases(
             case = _Case(key, obj_id, model, syms_cache[obj_id], imgs[key], gts[key], gt_idx, P_e, scores)
             pair = _pair_errors(case, proto, gt_depth_cache)
             _count_matches(pair, valid[key][gt_idx], proto, counters, obj_id)
-            result.per_estimate.extend(_estimate_record(case, pair, e, proto.do_vsd) for e in range(len(order)))
+            for e in range(len(order)):
+                rec = _estimate_record(case, pair, e, proto.do_vsd)
+                if rec["gt_index"] is not None:
+                    rec["gt_valid"] = bool(valid[key][rec["gt_index"]])  # a target (visible enough), or not
+                result.per_estimate.append(rec)
     return counters
 
 

@@ -18,6 +18,7 @@ def test_the_best_scored_estimate_of_each_target_counts_and_missing_targets_fail
         _est(0, 0, 0.5, 50.0, 90.0, 60.0),  # a worse duplicate of the same target: ignored
         _est(1, 0, 0.7, 12.0, 15.0, 12.0),
         _est(2, None, 0.8, 1.0, 1.0, 1.0),  # no GT of its object in the image: not a target's estimate
+        {**_est(3, 0, 0.8, 1.0, 1.0, 1.0), "gt_valid": False},  # a GT too little visible to be a target
     ]
     s = pose_parameter_summary(records, n_targets=4)  # two targets have no estimate at all
     assert s["matched"] == 2 and s["n_targets"] == 4
