@@ -10,7 +10,9 @@ Candidates sit at ``rim_points`` angles round the rim. For a bowl or cup the gri
 the rim normal (the object's +z) with its fingers either side of the wall, closing radially
 across it. A plate's low rim gets an edge pinch instead: the gripper comes in horizontally
 towards the centre and closes vertically on the lip, its lower finger ``support_margin_m`` above
-the table. Cups keep ``handle_clearance_deg`` away from their handle (the frame's ±x).
+the table. A lying bowl or cup is pinched across its wall at the top of its rim, the gripper
+coming in along the axis into the opening. Cups keep ``handle_clearance_deg`` away from their
+handle (the frame's ±x).
 Candidates outside the reach sphere, or refused by the ``posekit_grasp_reachability`` hook, are
 dropped; the rest are ranked by approach verticality, then by nearness to the robot.
 """
@@ -74,7 +76,10 @@ class RimGrasper(Grasper):
             45.0, ge=0, le=90, description="cups: no candidate within this of the handle axis (the frame's ±x), deg"
         )
         max_tilt_deg: float = Field(
-            30.0, ge=0, le=90, description="the rim normal must be within this of the vertical, deg (a lying cup: none)"
+            30.0, ge=0, le=90, description="rim normals further than this from the vertical: the lying grasp, deg"
+        )
+        lying_window_deg: float = Field(
+            35.0, ge=0, le=180, description="lying bowls and cups: candidates this close to the rim's top, deg"
         )
 
     requires = frozenset()
@@ -109,9 +114,13 @@ class RimGrasper(Grasper):
         p = self.params
         R, t = pose.cam_from_obj[:3, :3], pose.cam_from_obj[:3, 3]
         approach = -R[:, 2]  # down the rim normal
-        if approach @ gravity < np.cos(np.radians(p.max_tilt_deg)):
-            return []
         angles = np.arange(p.rim_points) * (2 * np.pi / p.rim_points)
+        if approach @ gravity < np.cos(np.radians(p.max_tilt_deg)):  # lying or tipped over
+            if rim.height_m < p.edge_below_m:
+                return []  # a plate on its edge
+            # a lying bowl or cup: into its opening, fingers either side of the wall at the rim's top
+            radial_cam = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1) @ R.T
+            angles = angles[radial_cam @ -gravity >= np.cos(np.radians(p.lying_window_deg))]
         if "cup" in category or category.startswith("mug"):
             off_axis = np.degrees(np.abs(np.arctan2(np.sin(angles), np.abs(np.cos(angles)))))  # 0 on ±x
             angles = angles[off_axis >= p.handle_clearance_deg - 1e-9]

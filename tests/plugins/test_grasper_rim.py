@@ -78,7 +78,7 @@ def test_plates_get_an_edge_pinch_under_the_lip() -> None:
         assert g.width == pytest.approx(0.02)
 
 
-def test_without_a_model_the_estimated_size_is_used_and_a_lying_cup_gets_none() -> None:
+def test_without_a_model_the_estimated_size_is_used_and_a_plate_on_its_edge_gets_none() -> None:
     grasper = RimGrasper({"gravity_cam": DOWN, "robot_cam": (0.0, 0.0, 0.0)})
     frame = default_scene().frame
     bowl = get_object("bowl_medium", 1)
@@ -88,8 +88,11 @@ def test_without_a_model_the_estimated_size_is_used_and_a_lying_cup_gets_none() 
     with_model = grasper.plan(frame=frame, poses=[pose], models={1: bowl})
     assert len(free) == len(with_model) == 16
     np.testing.assert_allclose(free[0].cam_from_gripper, with_model[0].cam_from_gripper, atol=5e-3)  # box ≈ mesh rim
-    lying = PoseHypothesis(obj_id=1, cam_from_obj=_upright(tilt_deg=90.0), diagnostics=PoseDiagnostics(extra=extra))
-    assert grasper.plan(frame=frame, poses=[lying], models={}) == []
+    plate_extra = {"size_m": [0.2, 0.2, 0.02], "category": "plate"}
+    on_edge = PoseHypothesis(
+        obj_id=1, cam_from_obj=_upright(tilt_deg=90.0), diagnostics=PoseDiagnostics(extra=plate_extra)
+    )
+    assert grasper.plan(frame=frame, poses=[on_edge], models={}) == []
     no_size = PoseHypothesis(obj_id=1, cam_from_obj=_upright())
     assert grasper.plan(frame=frame, poses=[no_size], models={}) == []
     far = RimGrasper({"gravity_cam": DOWN, "robot_cam": (0.0, 0.0, 0.0), "reach_radius_m": 0.3})
@@ -110,3 +113,23 @@ def test_the_library_annotates_the_rim_and_it_survives_bop_files(tmp_path) -> No
     assert len(stored) == 4  # the four cups of the scenario
     centres = [Rim.from_dict(m.annotations["rim"]).centre for m in stored]
     assert min(np.abs(c - rim.centre).max() for c in centres) < 1e-6
+
+
+@pytest.mark.parametrize("name", ["cup_yunomi", "cup_mug", "bowl_medium"])
+def test_a_lying_cup_is_pinched_at_the_top_of_its_rim_and_the_grasp_works(name: str) -> None:
+    model = get_object(name, 1)
+    # lying on its side under the downward camera: its axis horizontal, the rim's top towards the camera
+    R = from_euler_xyz_deg([180.0, 0.0, 0.0])[:3, :3] @ from_euler_xyz_deg([90.0, 0.0, 0.0])[:3, :3]
+    lying = make_transform(R, [0.02, 0.0, 0.6])
+    pose = PoseHypothesis(obj_id=1, cam_from_obj=lying)
+    grasps = RimGrasper({"gravity_cam": DOWN, "robot_cam": (0.0, 0.0, 0.0)}).plan(
+        frame=default_scene().frame, poses=[pose], models={1: model}
+    )
+    assert grasps
+    pts, _ = sample_points(model, 20000, np.random.default_rng(0))
+    down = np.array(DOWN)
+    for g in grasps:
+        assert abs(g.approach @ down) < 1e-9  # horizontal, into the opening
+        assert abs(g.cam_from_gripper[:3, 0] @ down) > 0.8  # closing across the top wall, about vertically
+    outcome = check_parallel(grasps[0], pts, lying, down)
+    assert outcome.success, outcome.reason
