@@ -29,6 +29,7 @@ __all__ = [
     "block_mean_point_map",
     "concave_creases",
     "far_side_edges",
+    "merge_interiors",
     "segment_settings",
     "support_free_segments",
 ]
@@ -163,6 +164,46 @@ def far_side_edges(depth: np.ndarray, jump: float) -> np.ndarray:
         pb = np.pad(far_b, 1)
         edges |= pb[1 - dy : 1 - dy + h, 1 - dx : 1 - dx + w]
     return edges
+
+
+def merge_interiors(segments: Segments, min_inside: float = 0.8) -> Segments:
+    """The segments with each region seen *through* another's opening merged into it.
+
+    A cup's or bowl's inner wall is cut from its rim by the depth jump at the rim and comes out
+    as a region of its own, enclosed by the outer wall's ring. A region B joins region A when at
+    least ``min_inside`` of B's pixels lie inside A's closed outline (A grown across the cut bands,
+    holes filled) and B is farther than A (median depth): the inside of a container. A cup standing
+    on a plate is nearer than the plate and stays apart. Larger regions claim first.
+    """
+    labels, stats = segments.labels.copy(), segments.stats.copy()
+    z = segments.points[..., 2]
+    merged: set[int] = set()
+    for a in sorted(segments.kept, key=lambda k: -int(stats[k, cv2.CC_STAT_AREA])):
+        if a in merged:
+            continue
+        x, y, w, h = (int(v) for v in stats[a, :4])
+        box = labels[y : y + h, x : x + w]
+        own = box == a
+        closed = ndimage.binary_fill_holes(ndimage.binary_dilation(own, iterations=_BAND_PX)) & ~own
+        if not closed.any():
+            continue
+        z_a = float(np.median(z[y : y + h, x : x + w][own]))
+        for b in np.unique(box[closed]):
+            b = int(b)
+            if b in (0, a) or b in merged or b not in segments.kept:
+                continue
+            inside = np.count_nonzero(box[closed] == b) / max(1, int(stats[b, cv2.CC_STAT_AREA]))
+            bx, by, bw, bh = (int(v) for v in stats[b, :4])
+            mine = labels[by : by + bh, bx : bx + bw] == b
+            if inside < min_inside or float(np.median(z[by : by + bh, bx : bx + bw][mine])) <= z_a:
+                continue
+            labels[by : by + bh, bx : bx + bw][mine] = a
+            x0, y0 = min(x, bx), min(y, by)
+            x1, y1 = max(x + w, bx + bw), max(y + h, by + bh)
+            stats[a] = [x0, y0, x1 - x0, y1 - y0, stats[a, 4] + stats[b, 4]]
+            merged.add(b)
+    kept = [k for k in segments.kept if k not in merged]
+    return Segments(labels, kept, stats, segments.coplanar, segments.points, segments.supports)
 
 
 def support_free_segments(

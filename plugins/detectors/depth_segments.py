@@ -16,7 +16,7 @@ import numpy as np
 from pydantic import Field
 
 from posekit.geometry.camera import depth_to_point_map
-from posekit.geometry.segments import concave_creases, segment_settings, support_free_segments
+from posekit.geometry.segments import concave_creases, merge_interiors, segment_settings, support_free_segments
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame
 
@@ -44,7 +44,7 @@ class DepthSegmentDetector(Detector):
         )
         depth_jump: float = Field(0.03, gt=0, description="neighbours farther apart than this × z are cut apart")
         crease_angle_deg: float | None = Field(
-            40.0, gt=0, le=180, description="concave folds sharper than this are cut, deg (None: depth jumps only)"
+            70.0, gt=0, le=180, description="concave folds sharper than this are cut, deg (None: depth jumps only)"
         )
         crease_stride_px: int = Field(
             3, ge=1, le=16, description="side of the pixel blocks the crease test samples, px"
@@ -63,6 +63,9 @@ class DepthSegmentDetector(Detector):
             0.5, gt=0, description="regions whose largest extent exceeds this are background, m"
         )
         max_depth_m: float = Field(3.0, gt=0, description="depth beyond this is ignored, m")
+        merge_interiors: bool = Field(
+            True, description="a region seen through another's opening (a cup's inner wall) joins it"
+        )
         fill_holes: bool = Field(
             True, description="add what a region encloses (a plate's centre, flush with the table)"
         )
@@ -87,6 +90,8 @@ class DepthSegmentDetector(Detector):
             )
         settings = segment_settings(p, min_extent_m=p.min_support_extent_m, cut_both_sides=False)
         segments = support_free_segments(points, depth > 0, self.rng(frame), settings, extra_edges=creases)
+        if p.merge_interiors:
+            segments = merge_interiors(segments)
         out: list[Detection] = []
         for label in segments.kept:
             mask = segments.filled_mask(label) if p.fill_holes else segments.mask(label)

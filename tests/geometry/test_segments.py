@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 
 from posekit.geometry.camera import depth_to_point_map
-from posekit.geometry.segments import SegmentSettings, concave_creases, far_side_edges, support_free_segments
+from posekit.geometry.segments import (
+    Segments,
+    SegmentSettings,
+    concave_creases,
+    far_side_edges,
+    merge_interiors,
+    support_free_segments,
+)
 from posekit.types import CameraIntrinsics
 
 CAM = CameraIntrinsics(fx=500.0, fy=500.0, cx=159.5, cy=119.5, width=320, height=240)
@@ -64,3 +71,33 @@ def test_far_side_edges_mark_only_the_occluded_side() -> None:
     diag[2, 2] = 0.5  # a near pixel: all eight far neighbours are cut, the pixel itself kept
     ring = far_side_edges(diag, 0.03)
     assert ring.sum() == 8 and not ring[2, 2] and ring[1:4, 1:4].sum() == 8
+
+
+def _segments_of(label_image: np.ndarray, z: np.ndarray) -> Segments:
+    """Segments over a hand-drawn label image (every label kept) with depth z."""
+    import cv2
+
+    n = int(label_image.max()) + 1
+    stats = np.zeros((n, 5), np.int32)
+    for k in range(1, n):
+        ys, xs = np.nonzero(label_image == k)
+        stats[k] = [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1, len(xs)]
+    stats[0, cv2.CC_STAT_AREA] = int((label_image == 0).sum())
+    points = np.zeros((*label_image.shape, 3))
+    points[..., 2] = z
+    return Segments(label_image.astype(np.int32), list(range(1, n)), stats, np.zeros(n), points, [])
+
+
+def test_a_region_seen_through_an_opening_joins_it_and_a_nearer_one_does_not() -> None:
+    import cv2
+
+    lab = np.zeros((120, 200), np.uint8)
+    cv2.circle(lab, (50, 60), 40, 1, 8)  # a cup's rim and outer wall: a ring
+    cv2.circle(lab, (50, 60), 30, 2, -1)  # its inner wall, inside the ring (a 2 px cut band between)
+    cv2.circle(lab, (150, 60), 40, 3, 8)  # a plate's ring ...
+    cv2.circle(lab, (150, 60), 20, 4, -1)  # ... with a cup standing on it, nearer to the camera
+    z = np.where(lab == 2, 1.1, np.where(lab == 4, 0.9, 1.0))
+    merged = merge_interiors(_segments_of(lab, z))
+    assert merged.kept == [1, 3, 4]
+    assert np.all(merged.labels[lab == 2] == 1) and np.all(merged.labels[lab == 4] == 4)
+    assert merged.stats[1, 4] == (lab == 1).sum() + (lab == 2).sum()
