@@ -371,9 +371,9 @@ def symmetric_add_note(
 
 #: The below-threshold ratios the pose-parameter table shows: (metrics key, threshold, header).
 _BELOW_COLUMNS = (
-    [("re_deg", t, f"re < {t:g}°") for t in (5, 10, 20)]
-    + [("te_mm", t, f"te < {t:g} mm") for t in (10, 20, 50)]
-    + [("box_px", t, f"box < {t:g} px") for t in (5, 10, 20)]
+    [("re_deg", t, f"re within {t:g}°") for t in (5, 10, 20)]
+    + [("te_mm", t, f"te within {t:g} mm") for t in (10, 20, 50)]
+    + [("box_px", t, f"box within {t:g} px") for t in (5, 10, 20)]
 )
 
 
