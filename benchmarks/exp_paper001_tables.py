@@ -140,9 +140,11 @@ def detector_times_ms(dataset: BopDataset, models: dict, frames: int = 20) -> di
     registry = get_registry()
     out = {}
     chosen = list(dataset)[:frames]
-    for key, name, path in (("ssd_ms", "detectors.ssd_onnx", "models/tools-table/ssd"),
-                            ("yolo_ms", "detectors.yolo_onnx", "models/retail-fallen/detector")):  # fmt: skip
-        det = registry.build(name, {"model_path": path, "threads": 2})
+    ssd, yolo = "models/tools-table/ssd", "models/retail-fallen/detector"
+    for key, name, params in (("ssd_ms", "detectors.ssd_onnx", {"model_path": ssd}),
+                              ("ssd_flip_ms", "detectors.ssd_onnx", {"model_path": ssd, "flip_test": True}),
+                              ("yolo_ms", "detectors.yolo_onnx", {"model_path": yolo})):  # fmt: skip
+        det = registry.build(name, {**params, "threads": 2})
         det.detect(frame=chosen[0], models=models)
         times = []
         for frame in chosen:
@@ -284,6 +286,7 @@ def markdown(raw: dict) -> str:
                   f"| RotationCNN, one crop, 2 threads | {t['cnn_ms_2_threads']:.2f} ms | |",
                   f"| the crop's perspective warp | {t['crop_ms']:.2f} ms | |",
                   f"| SSD, one 640×480 frame, 2 threads | {t['ssd_ms']:.1f} ms | 40 ms |",
+                  f"| SSD with the test-time flip (the pipelines) | {t.get('ssd_flip_ms', float('nan')):.1f} ms | |",
                   f"| (reference: the YOLO-style nano detector, same frames) | {t['yolo_ms']:.1f} ms | |",
                   "| ICP per object | see the ICP table | 0.5 s |", ""]  # fmt: skip
     if raw.get("ablation"):
@@ -333,6 +336,9 @@ def main() -> None:
     ap.add_argument("--ablation-only", action="store_true",
                     help="train and score only the Table II variants, merged into the stored JSON")  # fmt: skip
     ap.add_argument("--report-only", action="store_true", help="rewrite the tables from the stored JSON")
+    ap.add_argument(
+        "--timings-only", action="store_true", help="re-time the CNN and the detectors into the stored JSON"
+    )
     args = ap.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
     json_path = RESULTS / "paper001_tables.json"
@@ -347,6 +353,12 @@ def main() -> None:
         dataset = BopDataset(work / "tools")
         models = dataset.models()
         items = instances(dataset)
+        if args.timings_only:  # on a quiet machine: re-time, keep the stored accuracy
+            raw = json.loads(json_path.read_text())
+            raw["times"] = {**cnn_times_ms(MODEL, items), **detector_times_ms(dataset, models)}
+            json_path.write_text(json.dumps(raw, indent=2) + "\n")
+            (RESULTS / "paper001_tables.md").write_text(markdown(raw) + "\n")
+            return
         if args.ablation_only:
             raw = json.loads(json_path.read_text())
             raw["ablation"] = ablation(work, items, models, args.ablation_crops, args.ablation_epochs)

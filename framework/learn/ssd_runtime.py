@@ -49,6 +49,8 @@ __all__ = [
     "encode_offsets",
     "load_ssd",
     "make_priors",
+    "merge_decoded",
+    "mirror_boxes",
     "resize_input",
 ]
 
@@ -216,6 +218,27 @@ def unmap_boxes(
     boxes = (decoded.boxes_xyxy - off) / s
     boxes = np.clip(boxes, 0.0, np.tile(np.asarray(image_size, np.float32), 2))
     return Decoded(boxes, decoded.scores, decoded.classes)
+
+
+def mirror_boxes(decoded: Decoded, width: int) -> Decoded:
+    """Boxes found on the left-right mirrored image, in the original image (pixel edges, width ``width``)."""
+    b = decoded.boxes_xyxy
+    mirrored = np.stack([width - b[:, 2], b[:, 1], width - b[:, 0], b[:, 3]], axis=1) if len(b) else b
+    return Decoded(mirrored.astype(np.float32), decoded.scores, decoded.classes)
+
+
+def merge_decoded(a: Decoded, b: Decoded, iou_threshold: float, max_detections: int) -> Decoded:
+    """Two detection sets of one image merged by class-wise NMS (the best-scored box of each overlap kept)."""
+    boxes = np.concatenate([a.boxes_xyxy, b.boxes_xyxy]).astype(np.float32)
+    scores = np.concatenate([a.scores, b.scores]).astype(np.float32)
+    classes = np.concatenate([a.classes, b.classes]).astype(np.int64)
+    if len(boxes) == 0:
+        return Decoded(boxes.reshape(0, 4), scores, classes)
+    xywh = np.concatenate([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]], axis=1)
+    picked = cv2.dnn.NMSBoxesBatched(xywh.tolist(), scores.tolist(), classes.tolist(), 0.0, float(iou_threshold))
+    picked = np.asarray(picked, dtype=np.int64).reshape(-1)
+    picked = picked[np.argsort(-scores[picked], kind="stable")][:max_detections]
+    return Decoded(boxes[picked], scores[picked], classes[picked])
 
 
 class SsdSession:

@@ -22,7 +22,15 @@ import numpy as np
 from pydantic import Field
 
 from posekit.errors import ConfigError
-from posekit.learn.ssd_runtime import VARIANCES, SsdLayout, SsdSession, layout_from_json, load_ssd
+from posekit.learn.ssd_runtime import (
+    VARIANCES,
+    SsdLayout,
+    SsdSession,
+    layout_from_json,
+    load_ssd,
+    merge_decoded,
+    mirror_boxes,
+)
 from posekit.stages import Detector, Models, StageParams
 from posekit.testing.toy_models import LazyParams
 from posekit.types import Detection, Frame
@@ -64,6 +72,9 @@ class SsdOnnxDetector(Detector):
         iou_threshold: float = Field(0.45, gt=0, le=1, description="class-wise NMS IoU threshold (SSD's 0.45)")
         max_detections: int = Field(200, ge=1, le=10_000, description="detections kept per image (SSD's top 200)")
         threads: int | None = Field(None, ge=1, le=256, description="ONNX Runtime intra-op threads; None: its default")
+        flip_test: bool = Field(
+            False, description="also run on the mirrored image and merge both by NMS (test-time flip: twice the time)"
+        )
 
     requires = frozenset({"rgb"})
 
@@ -108,6 +119,10 @@ class SsdOnnxDetector(Detector):
         assert frame.rgb is not None
         found = model.predict(frame.rgb, conf_threshold=p.conf_threshold, iou_threshold=p.iou_threshold,
                               max_detections=p.max_detections)  # fmt: skip
+        if p.flip_test:
+            mirrored = model.predict(np.ascontiguousarray(frame.rgb[:, ::-1]), conf_threshold=p.conf_threshold,
+                                     iou_threshold=p.iou_threshold, max_detections=p.max_detections)  # fmt: skip
+            found = merge_decoded(found, mirror_boxes(mirrored, frame.shape[1]), p.iou_threshold, p.max_detections)
         return [
             Detection(
                 obj_id=model.class_obj_ids[int(c)],

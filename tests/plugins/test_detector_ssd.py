@@ -160,3 +160,15 @@ def test_the_contract_and_its_toy_model_finds_the_scene_box() -> None:
     found = [d for d in det.detect(frame=scene.frame, models=scene.models) if d.score > 0.5]
     assert len(found) == 1 and found[0].obj_id == 1
     np.testing.assert_allclose(found[0].bbox_xyxy, scene.detections[0].bbox_xyxy, atol=1e-3)
+
+
+def test_the_flip_test_merges_the_mirrored_images_boxes_back() -> None:
+    from posekit.learn.ssd_runtime import Decoded, merge_decoded, mirror_boxes
+
+    found = Decoded(np.array([[10.0, 5.0, 30.0, 25.0]], np.float32), np.array([0.6], np.float32), np.array([1]))
+    mirrored = mirror_boxes(Decoded(np.array([[70.0, 6.0, 91.0, 25.0], [0.0, 0.0, 5.0, 5.0]], np.float32),
+                                    np.array([0.8, 0.3], np.float32), np.array([1, 0])), width=100)  # fmt: skip
+    np.testing.assert_allclose(mirrored.boxes_xyxy, [[9.0, 6.0, 30.0, 25.0], [95.0, 0.0, 100.0, 5.0]])
+    merged = merge_decoded(found, mirrored, iou_threshold=0.45, max_detections=10)
+    np.testing.assert_allclose(merged.scores, [0.8, 0.3])  # the overlapping pair keeps its better box
+    np.testing.assert_allclose(merged.boxes_xyxy[0], [9.0, 6.0, 30.0, 25.0])
