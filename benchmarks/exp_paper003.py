@@ -8,7 +8,9 @@ with a seed no training run used and writes ``benchmarks/results/paper003.{md,js
 * **Per object** (the paper's Tables 2–3 layout): the grid transformer
   (``models/tableware/grid-transformer``) on the GT mask of every instance at least 30 % visible:
   median rotation error (geodesic, symmetry-aware), translation error, 3-D box-corner
-  reprojection error, the below-threshold ratios and the category accuracy;
+  reprojection error, the below-threshold ratios, the category accuracy, and the success of
+  ``graspers.rim``'s top grasp on the real object (the harness's grasp check) with plates taken by
+  the edge pinch (the default) and by ``plate_grasp: suction``;
 * **Border and distance**: the same errors split by how close the object's box comes to the image
   border (the paper's failure case, §4) and by camera distance;
 * **Pipelines**: AR, ADD-S recall, the pose-parameter ratios and the rim-grasp success of the
@@ -47,11 +49,17 @@ PAPER = {"grasp_success": 0.84, "preprocess_s_16": 0.8, "preprocess_s_32": 4.0}
 
 def instance_errors(dataset: BopDataset) -> list[dict]:
     """One record per GT instance ≥ MIN_VISIBLE visible: the estimator's errors on its GT mask."""
+    from posekit.datasets.models import sample_points
     from posekit.datasets.synth import Synthesizer
+    from posekit.geometry.frames import gravity_in_camera
+    from posekit.metrics.grasp import check_grasp
     from posekit.plugins.estimators.grid_transformer import GridTransformerEstimator
+    from posekit.plugins.graspers.rim import RimGrasper
 
     est = GridTransformerEstimator({"model_path": str(MODEL), "threads": 1})
+    graspers = {mode: RimGrasper({"plate_grasp": mode}) for mode in ("edge", "suction")}
     models = dataset.models()
+    surface = {o: sample_points(m, 20000, np.random.default_rng(o)) for o, m in models.items()}
     names = {o: m.name for o, m in Synthesizer("tableware").models.items()}  # the BOP files keep only obj ids
     syms = {o: symmetry_transforms(m) for o, m in models.items()}
     rows = []
@@ -77,6 +85,16 @@ def instance_errors(dataset: BopDataset) -> list[dict]:
                     box_px=float(box),
                     category_ok=out[0].obj_id == g.obj_id,
                 )
+                gravity = gravity_in_camera(frame, (0.0, 1.0, 0.0))
+                for mode, grasper in graspers.items():  # the top-ranked grasp, checked on the real object
+                    plans = grasper.plan(frame=frame, poses=out[:1], models=models)
+                    pts, normals = surface[g.obj_id]
+                    row[f"grasp_{mode}"] = (
+                        bool(plans)
+                        and check_grasp(
+                            plans[0], models[g.obj_id], G, gravity, points_obj=pts, normals_obj=normals
+                        ).success
+                    )
             rows.append(row)
     return rows
 
@@ -103,6 +121,8 @@ def summarise(rows: list[dict]) -> dict:
         "te_below_20": below("te_mm", 20.0),
         "box_below_10": below("box_px", 10.0),
         "category_accuracy": sum(1 for r in posed if r["category_ok"]) / n if n else None,
+        "grasp_edge": sum(1 for r in posed if r["grasp_edge"]) / n if n else None,
+        "grasp_suction": sum(1 for r in posed if r["grasp_suction"]) / n if n else None,
     }
 
 
@@ -123,11 +143,13 @@ def _f(v: float | None, fmt: str = "{:.1f}") -> str:
 def _summary_row(label: str, s: dict) -> str:
     return (f"| {label} | {s['n']} | {_f(s['re_deg_median'])} | {_f(s['te_mm_median'])} | {_f(s['box_px_median'])} | "
             f"{_f(s['re_below_10'], '{:.2f}')} | {_f(s['te_below_10'], '{:.2f}')} | {_f(s['te_below_20'], '{:.2f}')} | "
-            f"{_f(s['box_below_10'], '{:.2f}')} | {_f(s['category_accuracy'], '{:.2f}')} |")  # fmt: skip
+            f"{_f(s['box_below_10'], '{:.2f}')} | {_f(s['category_accuracy'], '{:.2f}')} | "
+            f"{_f(s['grasp_edge'], '{:.2f}')} | {_f(s['grasp_suction'], '{:.2f}')} |")  # fmt: skip
 
 
 _HEAD = ["| | n | re median (°) | te median (mm) | box median (px) | re < 10° | te < 10 mm | te < 20 mm | "
-         "box < 10 px | category |", "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+         "box < 10 px | category | rim grasp (plates: edge pinch) | rim grasp (plates: suction) |",
+         "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
 
 
 def markdown(raw: dict) -> str:

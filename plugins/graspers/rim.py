@@ -10,16 +10,17 @@ Candidates sit at ``rim_points`` angles round the rim. For a bowl or cup the gri
 the rim normal (the object's +z) with its fingers either side of the wall, closing radially
 across it. A plate's low rim gets an edge pinch instead: the gripper comes in horizontally
 towards the centre and closes vertically on the lip, its lower finger ``support_margin_m`` above
-the table. A lying bowl or cup is pinched across its wall at the top of its rim, the gripper
-coming in along the axis into the opening. Cups keep ``handle_clearance_deg`` away from their
-handle (the frame's ±x).
+the table (``plate_grasp: suction``: a suction cup down the plate's normal onto the middle of
+its well instead, for a gripper with one). A lying bowl or cup is pinched across its wall at the
+top of its rim, the gripper coming in along the axis into the opening. Cups keep
+``handle_clearance_deg`` away from their handle (the frame's ±x).
 Candidates outside the reach sphere, or refused by the ``posekit_grasp_reachability`` hook, are
 dropped; the rest are ranked by approach verticality, then by nearness to the robot.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
@@ -81,6 +82,9 @@ class RimGrasper(Grasper):
         lying_window_deg: float = Field(
             35.0, ge=0, le=180, description="lying bowls and cups: candidates this close to the rim's top, deg"
         )
+        plate_grasp: Literal["edge", "suction"] = Field(
+            "edge", description="plates: the edge pinch under the lip, or a suction cup on the middle of the well"
+        )
 
     requires = frozenset()
 
@@ -124,7 +128,12 @@ class RimGrasper(Grasper):
         if "cup" in category or category.startswith("mug"):
             off_axis = np.degrees(np.abs(np.arctan2(np.sin(angles), np.abs(np.cos(angles)))))  # 0 on ±x
             angles = angles[off_axis >= p.handle_clearance_deg - 1e-9]
-        if rim.height_m < p.edge_below_m:  # a plate: come in horizontally under the lip, close vertically
+        kind = "parallel"
+        if rim.height_m < p.edge_below_m and p.plate_grasp == "suction":  # down the plate's normal onto its well
+            tcp_obj = (rim.centre - [0.0, 0.0, 0.5 * rim.height_m])[None]  # the box's centre: about the well
+            approaches, closing = approach[None], R[:, 0][None]
+            width, kind = 0.0, "suction"
+        elif rim.height_m < p.edge_below_m:  # a plate: come in horizontally under the lip, close vertically
             tcp_obj, approach_obj = edge_candidates(
                 rim, angles, outside_m=p.edge_outside_m, opening_m=p.edge_opening_m,
                 finger_m=p.finger_thickness_m, clearance_m=p.support_margin_m,
@@ -158,6 +167,7 @@ class RimGrasper(Grasper):
                     cam_from_gripper=cam_from_gripper,
                     approach=a,
                     width=width,
+                    kind=kind,
                     score=float(score[k]),
                     pre_grasp_cam_from_gripper=pre_pose,
                     base_from_gripper=None if frame.base_from_cam is None else frame.base_from_cam @ cam_from_gripper,

@@ -133,3 +133,20 @@ def test_a_lying_cup_is_pinched_at_the_top_of_its_rim_and_the_grasp_works(name: 
         assert abs(g.cam_from_gripper[:3, 0] @ down) > 0.8  # closing across the top wall, about vertically
     outcome = check_parallel(grasps[0], pts, lying, down)
     assert outcome.success, outcome.reason
+
+
+@pytest.mark.parametrize("name", ["plate_small", "plate_medium", "plate_large"])
+def test_plates_can_take_a_suction_cup_on_the_well_instead(name: str) -> None:
+    from posekit.metrics.grasp import check_suction
+
+    model = get_object(name, 1)
+    pose = PoseHypothesis(obj_id=1, cam_from_obj=_upright())
+    grasper = RimGrasper({"gravity_cam": DOWN, "robot_cam": (0.0, 0.0, 0.0), "plate_grasp": "suction"})
+    (g,) = grasper.plan(frame=default_scene().frame, poses=[pose], models={1: model})
+    assert g.kind == "suction" and g.width == 0.0
+    np.testing.assert_allclose(g.approach, [0.0, 0.0, 1.0], atol=1e-9)  # down the plate's normal
+    pts, normals = sample_points(model, 20000, np.random.default_rng(0))
+    outcome = check_suction(g, pts, normals, pose.cam_from_obj)
+    assert outcome.success, outcome.reason
+    bowl = get_object("bowl_medium", 1)  # not a plate: the rim pinch as before
+    assert all(h.kind == "parallel" for h in grasper.plan(frame=default_scene().frame, poses=[pose], models={1: bowl}))
