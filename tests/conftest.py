@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -10,6 +11,12 @@ from toy import box_frame, make_registry
 
 from posekit.registry import Registry
 from posekit.types import Frame
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_model_cache(tmp_path_factory) -> None:
+    """Per-mesh trained models (PAPE views, ...) go to a session folder, never the user's cache."""
+    os.environ["POSEKIT_CACHE"] = str(tmp_path_factory.mktemp("posekit-cache"))
 
 
 @pytest.fixture

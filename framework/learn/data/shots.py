@@ -17,9 +17,10 @@ import numpy as np
 import trimesh
 
 from posekit.datasets.objects import get_object, object_names
-from posekit.datasets.textures import Light, blinn_phong, corner_normals, sensor_rgb, vertex_rgb
+from posekit.datasets.shaded import shade_render, shot_lights
+from posekit.datasets.textures import sensor_rgb
 from posekit.geometry.keypoints import project_model_keypoints
-from posekit.geometry.render import ModelRenderer, RenderOutput
+from posekit.geometry.render import ModelRenderer
 from posekit.learn.data.config import ShotConfig
 from posekit.types import CameraIntrinsics, ObjectModel
 
@@ -75,65 +76,6 @@ def view_rotation(up_axis: np.ndarray, max_tilt_deg: float, rng: np.random.Gener
     return np.stack([x, y, z], axis=0)  # rows: camera axes in the object frame = cam_from_obj
 
 
-def _lights(rng: np.random.Generator, randomise: bool) -> tuple[list[Light], float]:
-    """Camera-frame key and fill lights and the ambient level (random, or a fixed studio set-up)."""
-    if not randomise:
-        key = (math.radians(35.0), math.radians(-120.0), 0.7, 0.0)
-        fill = (math.radians(50.0), math.radians(60.0), 0.18)
-        ambient = 0.28
-    else:
-        key = (rng.uniform(0.0, 1.2), rng.uniform(0.0, 2 * math.pi), rng.uniform(0.5, 0.9), rng.uniform(-0.08, 0.08))
-        fill = (rng.uniform(0.35, 1.2), key[1] + math.pi + rng.uniform(-0.8, 0.8), rng.uniform(0.08, 0.3))
-        ambient = float(rng.uniform(0.15, 0.35))
-
-    def direction(alpha: float, azimuth: float) -> tuple[float, float, float]:
-        return (math.sin(alpha) * math.cos(azimuth), math.sin(alpha) * math.sin(azimuth), -math.cos(alpha))
-
-    warm = float(key[3])
-    lights = [
-        Light(direction(key[0], key[1]), float(key[2]), (1.0 + warm, 1.0, 1.0 - warm)),
-        Light(direction(fill[0], fill[1]), float(fill[2])),
-    ]
-    return lights, ambient
-
-
-def _shade(
-    model: ObjectModel, out: RenderOutput, intr: CameraIntrinsics, rot: np.ndarray, lights: list[Light], ambient: float
-) -> np.ndarray:
-    """(H, W, 3) float32 linear colours of a render: interpolated vertex colours, smooth normals, Blinn–Phong."""
-    h, w = out.depth.shape
-    idx = np.flatnonzero(out.depth.reshape(-1) > 0)
-    face = out.face.reshape(-1)[idx]
-    assert out.uv is not None
-    uv = out.uv.reshape(-1, 2)[idx]
-    wts = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
-    albedo = np.einsum("kc,kcd->kd", wts, vertex_rgb(model)[model.faces[face]]).astype(np.float32)
-    normals = np.einsum("kc,kcd->kd", wts, corner_normals(model)[face]) @ rot.T
-    geometric = out.normals.reshape(-1, 3)[idx]
-    normals *= np.where(np.einsum("kd,kd->k", normals, geometric) < 0, -1.0, 1.0)[:, None]
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    rows, cols = np.divmod(idx, w)
-    rays = np.stack([(cols - intr.cx) / intr.fx, (rows - intr.cy) / intr.fy, np.ones(len(idx))], axis=0)
-    view = -rays / np.linalg.norm(rays, axis=0, keepdims=True)
-    material = model.annotations.get("material", {})
-    terms = [
-        (np.asarray(li.direction, np.float32), li.intensity, np.asarray(li.color, np.float32), None) for li in lights
-    ]
-    rgb, _ = blinn_phong(
-        albedo,
-        normals.T,
-        view,
-        terms,
-        ambient=ambient,
-        specular=np.float32(material.get("specular", 0.3)),
-        shininess=np.float32(material.get("shininess", 30.0)),
-        metallic=np.full(len(idx), bool(material.get("metallic", False))),
-    )
-    image = np.zeros((h * w, 3), dtype=np.float32)
-    image[idx] = rgb
-    return image.reshape(h, w, 3)
-
-
 def _shot_keypoints(
     model: ObjectModel, cam_from_obj: np.ndarray, intr: CameraIntrinsics, depth: np.ndarray
 ) -> np.ndarray | None:
@@ -173,12 +115,12 @@ def _render_shot(
     up = np.asarray(model.annotations.get("up_axis", (0.0, 0.0, 1.0)), dtype=np.float64)
     pose[:3, :3] = view_rotation(up, config.max_tilt_deg, rng)
     pose[:3, 3] = np.array([0.0, 0.0, distance]) - pose[:3, :3] @ model.center
-    lights, ambient = _lights(rng, lighting)
+    lights, ambient = shot_lights(rng, lighting)
     out = renderer.render_scene(intr, [(model, pose)], uvs=True)
     mask = out.depth > 0
     if not mask.any():
         return None
-    rgb = sensor_rgb(_shade(model, out, intr, pose[:3, :3], lights, ambient), rng, noise=0.0)
+    rgb = sensor_rgb(shade_render(model, out, intr, pose[:3, :3], lights, ambient), rng, noise=0.0)
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     r0, r1 = max(rows[0] - 1, 0), min(rows[-1] + 2, size)
     c0, c1 = max(cols[0] - 1, 0), min(cols[-1] + 2, size)
