@@ -176,3 +176,10 @@ methods:
     paper: "001"
     requires: [rgb, depth, mesh]
     summary: RotationCNN (5 conv + 3 FC) regresses the rotation from the box crop, SVD-projected; position from the box centre and depth.
+
+  - name: estimators.moment_tip
+    stage: estimator
+    entry: posekit.plugins.estimators.moment_tip:MomentTipEstimator
+    paper: "004"
+    requires: [rgb, mesh]
+    summary: Small-part tip and in-plane axis from image moments (eq. 4-8) - Canny edges in the box, filled region or mask, major-axis end on the tip's side (gravity or a hint), nearest edge point, tip-window refinement; pose at the tip.

@@ -2,7 +2,8 @@
 
 The ``posekit`` key of an entry carries the annotations BOP lacks: ``keypoints`` (K, 3) and
 ``keypoint_names``, ``grasp_points`` (``position``, ``normal``, ``width``, ...), ``reference_images`` (paths
-relative to the models folder on disk, absolute once loaded); other keys pass through unchanged.
+relative to the models folder on disk, absolute once loaded) and a small part's ``tip`` (3,); other keys
+pass through unchanged.
 """
 
 from __future__ import annotations
@@ -60,6 +61,8 @@ def _parse_annotations(raw: Any, *, path: Path, field: str) -> dict[str, Any]:
                 f"expected a list of paths, got {refs!r:.80}", path=str(path), field=f"{field}.reference_images"
             )
         out["reference_images"] = [str((path.parent / r).resolve()) for r in refs]
+    if "tip" in raw:  # a small part's tip point (paper 004)
+        out["tip"] = _numbers(raw["tip"], 3, path=path, field=f"{field}.tip") / _MM
     return out
 
 
@@ -135,6 +138,8 @@ def _annotations_to_info(annotations: Mapping[str, Any], relative_to: Path | Non
         out["keypoints"] = (np.asarray(annotations["keypoints"], dtype=np.float64) * _MM).tolist()
     if "grasp_points" in annotations:
         out["grasp_points"] = grasp_points_to_info(annotations["grasp_points"])
+    if "tip" in annotations:
+        out["tip"] = (np.asarray(annotations["tip"], dtype=np.float64) * _MM).tolist()
     if "reference_images" in annotations and relative_to is not None:
         out["reference_images"] = [
             Path(os.path.relpath(Path(r).resolve(), relative_to.resolve())).as_posix()

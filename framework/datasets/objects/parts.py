@@ -118,7 +118,8 @@ _ISO4762_HEAD = {3: 5.5, 4: 7.0, 5: 8.5}  # head diameter dk (mm) of ISO 4762 sc
 
 def _screw(name: str, d: float, length: float) -> Callable[[int], ObjectModel]:
     """ISO 4762 socket head cap screw Md × length: head d high and as wide as the standard gives
-    (5.5, 7 and 8.5 mm for M3, M4, M5; 1.6 d otherwise), hex socket 0.5 d across flats.
+    (5.5, 7 and 8.5 mm for M3, M4, M5; 1.6 d otherwise), hex socket 0.5 d across flats. Its
+    ``tip`` annotation is the thread's end on the axis, and ``axis`` points from the head to it.
 
     The thread is modelled as rings (rotationally symmetric), so the hexagon socket sets the
     symmetry: six-fold about the axis.
@@ -158,7 +159,9 @@ def _screw(name: str, d: float, length: float) -> Callable[[int], ObjectModel]:
                 "material": _material(0.8, 60.0, metallic=True),
                 "up_axis": [0.0, 0.0, 1.0],
                 "size": {"thread_diameter_mm": d * 1000, "length_mm": length * 1000, "head_diameter_mm": 2000 * head_r},
+                "axis": [0.0, 0.0, -1.0],  # head → tip (paper 004 §3.2)
             },
+            points={"tip": np.zeros(3)},  # the thread's end, on the axis
         )
 
     return build
@@ -168,7 +171,11 @@ _HEX_SHANK_AF = 0.00635  # 1/4" hex shank across flats
 
 
 def _bit(name: str, tip: str) -> Callable[[int], ObjectModel]:
-    """A 25 mm 1/4" insert bit: hex shank (6.35 mm across flats) and a Phillips, slotted or hex tip."""
+    """A 25 mm 1/4" insert bit: hex shank (6.35 mm across flats) and a Phillips, slotted or hex tip.
+
+    Its ``tip`` annotation is the centre of the tip's end face, and ``axis`` points from the hex
+    holder end to it.
+    """
 
     def build(obj_id: int = 1) -> ObjectModel:
         r_hex = _HEX_SHANK_AF / 2 / math.cos(math.pi / 6)
@@ -209,7 +216,9 @@ def _bit(name: str, tip: str) -> Callable[[int], ObjectModel]:
                 "category": kind,
                 "material": _material(0.8, 60.0, metallic=True),
                 "up_axis": [0.0, 0.0, 1.0],
+                "axis": [0.0, 0.0, 1.0],  # hex holder end → tip (paper 004 §3.2)
             },
+            points={"tip": np.array([0.0, 0.0, 0.025])},  # the tip's end face, on the axis
         )
 
     return build
