@@ -183,3 +183,24 @@ methods:
     paper: "004"
     requires: [rgb, mesh]
     summary: Small-part tip and in-plane axis from image moments (eq. 4-8) - Canny edges in the box, filled region or mask, major-axis end on the tip's side (gravity or a hint), nearest edge point, tip-window refinement; pose at the tip.
+
+  - name: detectors.whole_scene
+    stage: detector
+    entry: posekit.plugins.detectors.whole_scene:WholeSceneDetector
+    paper: null
+    requires: []
+    summary: One full-image detection per known object (no mask), meaning "search the whole scene" for the global point-cloud estimators.
+
+  - name: estimators.ppf
+    stage: estimator
+    entry: posekit.plugins.estimators.ppf:PpfEstimator
+    paper: "004"
+    requires: [depth, mesh]
+    summary: Paper-004 peer - OpenCV point pair features (Drost et al.) on the region's voxel cloud with PCA normals, OpenCV ICP (5 iterations) on the best clusters, top-k by inlier ratio.
+
+  - name: estimators.fpfh_ransac
+    stage: estimator
+    entry: posekit.plugins.estimators.fpfh_ransac:FpfhRansacEstimator
+    paper: "004"
+    requires: [depth, mesh]
+    summary: Paper-004 peer - Open3D FPFH features, RANSAC global registration on feature matches, point-to-plane ICP (5 iterations), scored by the inlier ratio.
