@@ -204,3 +204,17 @@ methods:
     paper: "004"
     requires: [depth, mesh]
     summary: Paper-004 peer - Open3D FPFH features, RANSAC global registration on feature matches, point-to-plane ICP (5 iterations), scored by the inlier ratio.
+
+  - name: detectors.pape
+    stage: detector
+    entry: posekit.plugins.detectors.pape:PapeDetector
+    paper: "004"
+    requires: [rgb, mesh]
+    summary: PAPE - edge-orientation, depth and hue features matched to rendered views by Monte-Carlo voting, precision search and the confidence rate; masks and poses.
+
+  - name: estimators.pape
+    stage: estimator
+    entry: posekit.plugins.estimators.pape:PapeEstimator
+    paper: "004"
+    requires: [rgb, mesh]
+    summary: PAPE's pose - the PAPE detector's hypothesis as is, or PAPE's view search inside any other detection's box.

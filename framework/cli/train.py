@@ -29,12 +29,14 @@ _CROP_RECIPE = {"epochs": 24, "imgsz": 256, "batch": 8, "fill": (0.5, 0.7), "kpt
 
 
 #: What ``posekit train`` trains.
-TRAIN_KINDS = ("detector", "keypoints", "rotation", "grid-transformer")
+TRAIN_KINDS = ("detector", "keypoints", "rotation", "grid-transformer", "pape")
 
 
 @app.command("train")
 def train_cmd(
-    kind: Annotated[str, typer.Argument(metavar="KIND", help="detector, keypoints, rotation or grid-transformer")],
+    kind: Annotated[
+        str, typer.Argument(metavar="KIND", help="detector, keypoints, rotation, grid-transformer or pape")
+    ],
     out: Annotated[Path, typer.Option(help="model folder: model.onnx, model.json, curve.png, checkpoint.pt")],
     models: Annotated[Path | None, typer.Option(help="BOP models folder or meshes (default: the scenario's)")] = None,
     scenario: Annotated[str | None, typer.Option(help="validate on rendered scenes of it, e.g. retail-fallen")] = None,
@@ -82,7 +84,15 @@ def train_cmd(
         str, typer.Option(help="rotation: renders (plain grey), backgrounds (+ random backgrounds) or full (+ augment)")
     ] = "full",
 ) -> None:
-    """Train a detector, keypoint, rotation or grid-transformer model on the CPU; write model.onnx + model.json."""
+    """Train a detector, keypoint, rotation or grid-transformer model on the CPU; write model.onnx + model.json.
+
+    ``pape`` renders paper 004's PAPE view sets instead (obj_XXXXXX.npz + model.json; no torch needed).
+    """
+    if kind == "pape":
+        from posekit.cli.train_pape import run_pape_training
+
+        info = run_pape_training(out=out, models=models, scenario=scenario)
+        return _print_written(out, ("model.json", *(f"obj_{e['obj_id']:06d}.npz" for e in info["objects"])))
     _require_learn(kind)
     if kind == "rotation":
         from posekit.cli.train_rotation import run_rotation_training
@@ -155,6 +165,6 @@ def _require_learn(kind: str) -> None:
         raise typer.Exit(EXIT_INPUT) from err
 
 
-def _print_written(out: Path) -> None:
-    for name in ("model.onnx", "model.json", "curve.png"):
+def _print_written(out: Path, names: tuple[str, ...] = ("model.onnx", "model.json", "curve.png")) -> None:
+    for name in names:
         out_console.print(f"wrote {out / name}", highlight=False)

@@ -1,0 +1,675 @@
+"""PAPE's search (paper 004, PAPE §II-B, II-C, II-E, III): votes, precision search, confidence, pose.
+
+A hypothesis is a training view ``v`` and an in-plane similarity ``w`` of it: rotation ``α``,
+scale ``sc`` (relative to the training images at the scene camera's focal length, so the object
+is ``distance_m / sc`` away) and the image position ``t`` of the object's centre.
+
+1. **Coarse search** (§II-C) over the coarse views, ``α`` and ``sc``: eq. 3's Monte-Carlo
+   cross-correlation as the voting table of eq. 6. Each pair of a scene particle ``i`` (of ``L``)
+   and a view particle ``j`` (of ``L'``) whose orientations agree votes for ``t = p_i − sc R_α p_j``
+   with weight ``w_j K_o K_c``; the table, blurred by the position kernel ``σ_pos``, has its
+   maxima at the hypotheses. Where the scene point has a depth, the depth kernel is applied at
+   the scale it implies: the pair votes at ``sc = distance_m / (d_i − Δd_j)`` only (outside
+   ``[sc_min, sc_max]`` it does not vote); without depth it votes at every scale with weight
+   ``C₃``. Depth thus fixes the scale, which tells equal shapes of different sizes apart.
+2. **Precision search** (§II-C) around each coarse hypothesis: neighbouring dense views
+   (``δv < θ_v``), finer ``α``, ``sc`` and ``t``, scored by eq. 3–4 with every scene edge point
+   (the orientation density ``Φ_b`` of the scene, one blurred map per orientation bin) and the
+   depth and hue kernels at the view's points.
+3. **Confidence rate** (§III, eq. 7–9) from four cue distances between the view and the scene
+   under the hypothesis: edge (the view's edges the scene lacks, by a truncated chamfer distance,
+   plus the scene's edges inside the silhouette the view lacks), intensity (mean absolute
+   difference of gain-normalised grey levels), depth (the residual after a plane, and whether
+   the scene falls away behind the outline) and surface normals (1 − mean cosine).
+4. **Pose**: the view's pose turned by ``α`` about the optical axis and moved along the ray
+   through ``t`` to the distance the depth gives (else ``distance_m / sc``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from posekit.features.pape import (
+    EdgeFeatures,
+    confidence_rate,
+    edge_features,
+    hue_kernel,
+    orientation_kernel,
+)
+from posekit.features.pape_views import ViewSet
+from posekit.geometry.camera import depth_to_point_map
+from posekit.geometry.normals import normals_from_point_map
+from posekit.types import CameraIntrinsics
+
+__all__ = [
+    "CUES",
+    "Hypothesis",
+    "SceneData",
+    "SearchSettings",
+    "cue_distances",
+    "hypothesis_pose",
+    "prepare_scene",
+    "search_object",
+]
+
+#: The confidence cues, in the order of :attr:`SearchSettings.cue_offset` and ``cue_slope``.
+CUES = ("edge", "intensity", "depth", "normal")
+
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """The search's parameters (the paper's where it gives them; see the plugins' Params)."""
+
+    particles_scene: int = 1500
+    particles_view: int = 64
+    kappa: float = 4.0
+    orientation_bins: int = 16
+    sigma_pos_px: float = 3.0
+    vote_cell_px: float = 8.0
+    depth_sigma_m: float = 0.03
+    depth_missing: float = 0.3
+    hue_kappa: float = 2.0
+    hue_missing: float = 0.5
+    weight_c: float = 0.125
+    alpha_deg: tuple[float, float] = (-180.0, 180.0)
+    alpha_step_deg: float = 15.0
+    gravity_alpha_deg: tuple[float, float] = (-15.0, 15.0)
+    gravity_elevation_tol_deg: float = 25.0
+    scale: tuple[float, float] = (0.5, 1.1)
+    scale_step: float = 0.1
+    candidates: int = 24
+    refine_rounds: int = 4
+    refine_points: int = 200
+    canny: tuple[float, float] = (50.0, 100.0)
+    edge_truncation_px: float = 8.0
+    depth_truncation_m: float = 0.03
+    silhouette_band_px: int = 5
+    silhouette_step_m: float = 0.005
+    cue_offset: tuple[float, float, float, float] = (0.45, 0.55, 0.45, 0.35)
+    cue_slope: tuple[float, float, float, float] = (-12.0, -10.0, -12.0, -12.0)
+
+
+@dataclass
+class SceneData:
+    """One frame's features and maps, shared by every object's search.
+
+    Attributes:
+        edges: every edge feature; particles: the ``L`` Monte-Carlo particles among them.
+        particle_bins: (L,) orientation bin of each particle.
+        phi: (B, H, W) float32 orientation density of the edges (eq. 1), saturated to [0, 1).
+        depth_near: (H, W) nearer-side depth, 0 = none; depth: (H, W) the raw depth.
+        hue: (H, W) float32 hue, NaN where grey; grey: (H, W) uint8; normals: (H, W, 3) float32.
+        edge_dt: (H, W) float32 distance to the nearest edge pixel, px.
+        intrinsics: the camera.
+        up_cam: (3,) the world's up direction in the camera frame, when known (gravity).
+    """
+
+    edges: EdgeFeatures
+    particles: EdgeFeatures
+    particle_bins: np.ndarray
+    phi: np.ndarray
+    depth_near: np.ndarray
+    depth: np.ndarray
+    hue: np.ndarray
+    grey: np.ndarray
+    normals: np.ndarray
+    edge_dt: np.ndarray
+    intrinsics: CameraIntrinsics
+    up_cam: np.ndarray | None = None
+
+
+@dataclass
+class Hypothesis:
+    """A pose hypothesis of one object (see the module docstring).
+
+    Attributes:
+        view: index into the object's :class:`ViewSet`.
+        alpha: in-plane rotation, rad; scale: ``sc``; center_px: (2,) ``t``.
+        score: eq. 3–4 similarity; confidence: eq. 7 (NaN until computed); cues: (4,) distances.
+        distance_m: the centre's z-depth from the depth cue (NaN: none).
+    """
+
+    view: int
+    alpha: float
+    scale: float
+    center_px: np.ndarray
+    score: float = 0.0
+    confidence: float = float("nan")
+    cues: np.ndarray = field(default_factory=lambda: np.full(len(CUES), np.nan))
+    distance_m: float = float("nan")
+
+
+def _bins(angle: np.ndarray, n: int) -> np.ndarray:
+    return (np.floor(np.mod(np.nan_to_num(angle), np.pi) / (np.pi / n)).astype(np.int64)) % n  # padding: bin 0
+
+
+def prepare_scene(
+    rgb: np.ndarray,
+    depth_m: np.ndarray | None,
+    intrinsics: CameraIntrinsics,
+    settings: SearchSettings,
+    rng: np.random.Generator,
+    region: tuple[int, int, int, int] | None = None,
+    up_cam: np.ndarray | None = None,
+) -> SceneData:
+    """Features and maps of a frame (edge points inside ``region`` only, when given).
+
+    ``up_cam`` (the world's up in the camera frame, from the extrinsics) narrows the coarse
+    search: an object resting on a horizontal plane is seen from the elevation and in-plane
+    rotation its image position implies (:func:`expected_view`).
+    """
+    h, w = rgb.shape[:2]
+    depth = np.zeros((h, w), np.float32) if depth_m is None else np.asarray(depth_m, np.float32)
+    edges = edge_features(rgb, depth if depth_m is not None else None, canny=settings.canny, region=region)
+    pick = rng.permutation(len(edges))[: settings.particles_scene]
+    particles = edges.take(np.sort(pick))
+    B = settings.orientation_bins
+    centres = (np.arange(B) + 0.5) * (np.pi / B)
+    cols = np.clip(np.rint(edges.points[:, 0]).astype(np.int64), 0, w - 1)
+    rows = np.clip(np.rint(edges.points[:, 1]).astype(np.int64), 0, h - 1)
+    k = orientation_kernel(edges.orientation[:, None], centres[None, :], settings.kappa).astype(np.float32)
+    phi = np.zeros((B, h * w), np.float32)
+    flat = rows * w + cols
+    for b in range(B):
+        phi[b] = np.bincount(flat, weights=k[:, b], minlength=h * w)
+    phi = phi.reshape(B, h, w)
+    # a straight edge blurred by the position kernel peaks at 1 (an isolated point less); denser
+    # texture saturates at 1, so it explains a view's point no better than one edge does
+    s = settings.sigma_pos_px
+    gain = np.float32(math.sqrt(2 * np.pi) * s)
+    for b in range(B):
+        phi[b] = np.minimum(cv2.GaussianBlur(phi[b], (0, 0), s) * gain, 1.0)
+    from posekit.features.pape import near_depth
+
+    hsv = cv2.cvtColor(cv2.GaussianBlur(np.asarray(rgb, np.uint8), (3, 3), 0), cv2.COLOR_RGB2HSV_FULL)
+    hue = np.where(hsv[..., 1] >= 0.15 * 255, hsv[..., 0].astype(np.float32) / 256.0, np.nan).astype(np.float32)
+    grey = cv2.cvtColor(np.asarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY)
+    edge_img = np.full((h, w), 255, np.uint8)
+    edge_img[rows, cols] = 0
+    edge_dt = cv2.distanceTransform(edge_img, cv2.DIST_L2, 3)
+    normals = normals_from_point_map(depth_to_point_map(_smooth_depth(depth, 3.0), intrinsics)).astype(np.float32)
+    return SceneData(
+        edges=edges,
+        particles=particles,
+        particle_bins=_bins(particles.orientation, B),
+        phi=phi,
+        depth_near=near_depth(depth, 5),
+        depth=depth,
+        hue=hue,
+        grey=grey,
+        normals=normals,
+        edge_dt=edge_dt,
+        intrinsics=intrinsics,
+        up_cam=None if up_cam is None else np.asarray(up_cam, np.float64) / np.linalg.norm(up_cam),
+    )
+
+
+def expected_view(intr: CameraIntrinsics, up_cam: np.ndarray, points_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) in-plane rotation (rad) and (N,) elevation (deg) of upright views seen at ``points_px``.
+
+    An upright training view turned onto the ray through a pixel (:func:`hypothesis_rotation`)
+    shows the world's up at the angle returned; the camera sits at the returned elevation above
+    a horizontal plane through the point.
+
+    Args:
+        points_px: (N, 2) pixels.
+    """
+    r = np.stack(
+        [(points_px[:, 0] - intr.cx) / intr.fx, (points_px[:, 1] - intr.cy) / intr.fy, np.ones(len(points_px))], 1
+    )
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    # the minimal rotation from the optical axis to r, applied inversely to up: Rodrigues in closed form
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(np.broadcast_to(z, r.shape), r)
+    sin = np.linalg.norm(axis, axis=1)
+    cos = r[:, 2]
+    k = np.where(sin[:, None] > 1e-12, axis / np.maximum(sin, 1e-12)[:, None], 0.0)
+    u = np.broadcast_to(up_cam, r.shape)
+    # rotate u by −angle about k
+    u_r = (
+        u * cos[:, None] - np.cross(k, u) * sin[:, None] + k * np.sum(k * u, axis=1, keepdims=True) * (1 - cos)[:, None]
+    )
+    roll = np.arctan2(u_r[:, 0], -u_r[:, 1])
+    elevation = np.degrees(np.arcsin(np.clip(-np.sum(r * u, axis=1), -1.0, 1.0)))
+    return roll, elevation
+
+
+def _smooth_depth(depth: np.ndarray, sigma_px: float, sigma_m: float = 0.02) -> np.ndarray:
+    """(H, W) depth smoothed within surfaces (bilateral: ``sigma_m`` keeps depth steps); 0 stays 0."""
+    d = np.asarray(depth, np.float32)
+    smooth = cv2.bilateralFilter(d, int(2 * round(2 * sigma_px) + 1), sigma_m, sigma_px)
+    return np.where(d > 0, smooth, 0.0).astype(np.float32)
+
+
+def _focal_ratio(scene: SceneData, views: ViewSet) -> float:
+    return 0.5 * (scene.intrinsics.fx + scene.intrinsics.fy) / views.focal_px
+
+
+def _bin_pairs(test_bins: np.ndarray, train_bins: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """(scene index, view-particle index) of every pair whose orientation bins differ by at most one."""
+    order = np.argsort(test_bins, kind="stable")
+    counts = np.bincount(test_bins, minlength=n_bins)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    out_i, out_j = [], []
+    for offset in (-1, 0, 1):
+        b = (train_bins + offset) % n_bins
+        n = counts[b]
+        total = int(n.sum())
+        if total == 0:
+            continue
+        j = np.repeat(np.arange(len(train_bins)), n)
+        within = np.arange(total) - np.repeat(np.cumsum(n) - n, n)
+        out_i.append(order[np.repeat(starts[b], n) + within])
+        out_j.append(j)
+    if not out_i:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(out_i), np.concatenate(out_j)
+
+
+def _grid_values(lo: float, hi: float, step: float) -> np.ndarray:
+    n = max(1, math.floor((hi - lo) / step + 1e-9) + 1)
+    return lo + step * np.arange(n)
+
+
+def _coarse(scene: SceneData, views: ViewSet, settings: SearchSettings, view_ids: np.ndarray) -> list[Hypothesis]:
+    """Coarse hypotheses: maxima of the voting table over (view, α, sc, t) (eq. 3, 6)."""
+    h, w = scene.depth.shape
+    cell = settings.vote_cell_px
+    Hc, Wc = math.ceil(h / cell), math.ceil(w / cell)
+    Lp = settings.particles_view
+    V = len(view_ids)
+    k = _focal_ratio(scene, views)
+    valid = np.arange(views.points.shape[1])[None, :Lp] < views.count[view_ids, None]
+    vid, jid = np.nonzero(valid)
+    p_j = views.points[view_ids[vid], jid].astype(np.float64) * k  # (N', 2) at the scene's focal length
+    a_j = views.orientation[view_ids[vid], jid].astype(np.float64)
+    r_j = views.rel_depth[view_ids[vid], jid].astype(np.float64)
+    h_j = views.hue[view_ids[vid], jid].astype(np.float64)
+    n_v = np.maximum(views.count[view_ids[vid]], 1).astype(np.float64)
+    w_j = np.power(n_v, 1.0 - settings.weight_c) / np.minimum(n_v, Lp)  # a particle stands for n / L' features
+    part = scene.particles
+    scales = _grid_values(settings.scale[0], settings.scale[1], settings.scale_step)
+    S = len(scales)
+    found: list[tuple[float, int, float, float, float, float]] = []
+    lo = scales[0] - 0.5 * settings.scale_step
+    if scene.up_cam is not None:  # gravity: α about each particle's expected roll; views near its elevation
+        roll_i, elev_i = expected_view(scene.intrinsics, scene.up_cam, part.points.astype(np.float64))
+        offsets = np.radians(_grid_values(*settings.gravity_alpha_deg, settings.alpha_step_deg))
+    else:
+        roll_i, elev_i = np.zeros(len(part)), None
+        offsets = np.radians(_grid_values(*settings.alpha_deg, settings.alpha_step_deg))
+        offsets = offsets[offsets < offsets[0] + 2 * np.pi - 1e-9]
+    el_j = views.elevation_deg[view_ids[vid]].astype(np.float64)
+    for offset in offsets:
+        alpha_i = roll_i + offset
+        ti, tj = _bin_pairs(
+            _bins(part.orientation - alpha_i, settings.orientation_bins),
+            _bins(a_j, settings.orientation_bins),
+            settings.orientation_bins,
+        )
+        if elev_i is not None:
+            near = np.abs(elev_i[ti] - el_j[tj]) <= settings.gravity_elevation_tol_deg
+            ti, tj = ti[near], tj[near]
+        al = alpha_i[ti]
+        base = w_j[tj] * orientation_kernel(part.orientation[ti], a_j[tj] + al, settings.kappa)
+        base *= hue_kernel(part.hue[ti], h_j[tj], settings.hue_kappa, settings.hue_missing)
+        c, s = np.cos(al), np.sin(al)
+        rot = np.stack([c * p_j[tj, 0] - s * p_j[tj, 1], s * p_j[tj, 0] + c * p_j[tj, 1]], axis=1)
+        # pairs with depth vote once, at the scale their depth implies; the others at every scale
+        d_i = part.depth_m[ti].astype(np.float64)
+        implied = views.distance_m / (d_i - np.nan_to_num(r_j[tj]))
+        has = np.isfinite(d_i) & np.isfinite(implied)
+        si = np.floor((np.where(has, implied, 0.0) - lo) / settings.scale_step).astype(np.int64)
+        sel = has & (si >= 0) & (si < S)
+        none = np.flatnonzero(~has)
+        pair = np.concatenate([np.flatnonzero(sel), np.tile(none, S)])
+        sc = np.concatenate([implied[sel], np.repeat(scales, len(none))])
+        sbin = np.concatenate([si[sel], np.repeat(np.arange(S), len(none))])
+        wt = base[pair] * np.where(np.arange(len(pair)) < int(sel.sum()), 1.0, settings.depth_missing)
+        t = part.points[ti[pair]] - sc[:, None] * rot[pair]
+        cx, cy = np.floor(t[:, 0] / cell).astype(np.int64), np.floor(t[:, 1] / cell).astype(np.int64)
+        inside = (cx >= 0) & (cx < Wc) & (cy >= 0) & (cy < Hc) & (wt > 1e-3)
+        idx = ((sbin[inside] * V + vid[tj[pair[inside]]]) * Hc + cy[inside]) * Wc + cx[inside]
+        table = np.bincount(idx, weights=wt[inside], minlength=S * V * Hc * Wc)
+        blurred = ndimage.gaussian_filter(table.reshape(S, V, Hc, Wc), (0, 0, 1.0, 1.0), truncate=2.0)
+        for score, vi, _, sc_, x, y in _peaks(blurred, scales, 0.0, cell, settings.candidates):
+            alpha = float(offset)
+            if scene.up_cam is not None:
+                alpha += float(expected_view(scene.intrinsics, scene.up_cam, np.array([[x, y]]))[0][0])
+            found.append((score, vi, alpha, sc_, x, y))
+    found.sort(key=lambda f: -f[0])
+    return _distinct(
+        found, view_ids, settings.candidates, min_sep_px=0.15 * views.diameter_m * k * views.focal_px / views.distance_m
+    )
+
+
+def _peaks(
+    table: np.ndarray, scales: np.ndarray, alpha: float, cell: float, n: int
+) -> list[tuple[float, int, float, float, float, float]]:
+    """(score, view column, α, sc, x, y) of the table's top spatial maxima (best over view and scale)."""
+    S, V, Hc, Wc = table.shape
+    flat = table.reshape(S * V, Hc, Wc)
+    best = flat.max(axis=0)
+    arg = flat.argmax(axis=0)
+    local = (best == ndimage.maximum_filter(best, size=3)) & (best > 0)
+    ys, xs = np.nonzero(local)
+    if len(ys) == 0:
+        return []
+    top = np.argsort(-best[ys, xs])[:n]
+    out = []
+    for y, x in zip(ys[top], xs[top], strict=True):
+        si, vi = divmod(int(arg[y, x]), V)
+        out.append((float(best[y, x]), vi, alpha, float(scales[si]), (x + 0.5) * cell, (y + 0.5) * cell))
+    return out
+
+
+def _distinct(
+    found: list[tuple[float, int, float, float, float, float]], view_ids: np.ndarray, n: int, min_sep_px: float
+) -> list[Hypothesis]:
+    """The best ``n`` hypotheses at least ``min_sep_px`` apart."""
+    kept: list[Hypothesis] = []
+    for score, vi, alpha, sc, x, y in found:
+        centre = np.array([x, y])
+        if any(np.hypot(*(centre - k.center_px)) < min_sep_px for k in kept):
+            continue
+        kept.append(Hypothesis(int(view_ids[vi]), alpha, sc, centre, score))
+        if len(kept) == n:
+            break
+    return kept
+
+
+def score_hypotheses(
+    scene: SceneData,
+    views: ViewSet,
+    view: np.ndarray,
+    alpha: np.ndarray,
+    scale: np.ndarray,
+    center_px: np.ndarray,
+    settings: SearchSettings,
+) -> np.ndarray:
+    """(H,) eq. 3–4 similarity of H hypotheses, with every stored point of each view.
+
+    Args:
+        view, alpha, scale: (H,) view index, rad, ``sc``; center_px: (H, 2).
+    """
+    h, w = scene.depth.shape
+    k = _focal_ratio(scene, views)
+    P = min(views.points.shape[1], settings.refine_points)
+    p = views.points[view, :P].astype(np.float64) * k  # (H, P, 2)
+    c, s = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
+    x = center_px[:, 0:1] + scale[:, None] * (c * p[..., 0] - s * p[..., 1])
+    y = center_px[:, 1:2] + scale[:, None] * (s * p[..., 0] + c * p[..., 1])
+    valid = np.arange(p.shape[1])[None, :] < views.count[view][:, None]
+    col, row = np.rint(x).astype(np.int64), np.rint(y).astype(np.int64)
+    valid &= (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    col, row = np.clip(col, 0, w - 1), np.clip(row, 0, h - 1)
+    b = _bins(views.orientation[view, :P] + alpha[:, None], settings.orientation_bins)
+    phi = scene.phi[b, row, col]
+    d = scene.depth_near[row, col]
+    pred = views.distance_m / scale[:, None] + views.rel_depth[view, :P]
+    kd = np.exp(-0.5 * np.square((d - pred) / settings.depth_sigma_m))
+    kd = np.where((d > 0) & np.isfinite(pred), kd, settings.depth_missing)
+    kc = hue_kernel(scene.hue[row, col], views.hue[view, :P], settings.hue_kappa, settings.hue_missing)
+    total = np.sum(np.where(valid, phi * kd * kc, 0.0), axis=1)
+    n = np.maximum(views.count[view], 1).astype(np.float64)
+    return total / np.minimum(n, P) * np.power(n, 1.0 - settings.weight_c)
+
+
+def _neighbours(views: ViewSet, v: int, reach_deg: tuple[float, float]) -> np.ndarray:
+    """Views of the same rest within ``reach`` (azimuth, elevation) degrees of view ``v``."""
+    daz = np.abs((views.azimuth_deg - views.azimuth_deg[v] + 180.0) % 360.0 - 180.0)
+    del_ = np.abs(views.elevation_deg - views.elevation_deg[v])
+    near = (views.rest == views.rest[v]) & (daz <= reach_deg[0] + 1e-3) & (del_ <= reach_deg[1] + 1e-3)
+    return np.flatnonzero(near)
+
+
+def _refine(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: SearchSettings) -> Hypothesis:
+    """Precision search (§II-C): a joint grid over neighbouring views, α, sc and t, halving its steps.
+
+    The first round reaches half a coarse spacing (``δv < θ_v``), the later ones one dense step.
+    """
+    reach = (1.5 * views.azimuth_step_deg, 1.5 * views.elevation_step_deg)
+    d_alpha = math.radians(0.5 * settings.alpha_step_deg)
+    d_sc = 0.5 * settings.scale_step
+    d_t = 0.75 * settings.vote_cell_px
+    best = hyp
+    step3 = np.array([-1.0, 0.0, 1.0])
+    shifts = np.stack(np.meshgrid(step3, step3, indexing="ij"), axis=-1).reshape(-1, 2)
+    for _ in range(settings.refine_rounds):
+        cand = _neighbours(views, best.view, reach)
+        V, A, S, T = np.meshgrid(np.arange(len(cand)), step3, step3, np.arange(len(shifts)), indexing="ij")
+        v = cand[V.ravel()]
+        alpha = best.alpha + d_alpha * A.ravel()
+        scale = np.clip(best.scale + d_sc * S.ravel(), *settings.scale)
+        centre = best.center_px[None] + d_t * shifts[T.ravel()]
+        scores = score_hypotheses(scene, views, v, alpha, scale, centre, settings)
+        i = int(np.argmax(scores))
+        best = Hypothesis(int(v[i]), float(alpha[i]), float(scale[i]), centre[i], float(scores[i]))
+        reach = (views.azimuth_step_deg, views.elevation_step_deg)
+        d_alpha, d_sc, d_t = 0.5 * d_alpha, 0.5 * d_sc, 0.5 * d_t
+    return best
+
+
+def _crop_affine(scene: SceneData, views: ViewSet, hyp: Hypothesis) -> np.ndarray:
+    """(2, 3) affine from cue-crop pixels to scene pixels under ``hyp``."""
+    S = views.cue_mask.shape[1]
+    a = hyp.scale * _focal_ratio(scene, views) * views.cue_px
+    c, s = math.cos(hyp.alpha), math.sin(hyp.alpha)
+    A = a * np.array([[c, -s], [s, c]])
+    b = hyp.center_px + A @ np.array([0.5 - 0.5 * S, 0.5 - 0.5 * S])
+    return np.concatenate([A, b[:, None]], axis=1)
+
+
+def _warp(image: np.ndarray, M: np.ndarray, S: int, nearest: bool = False) -> np.ndarray:
+    flags = (cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR) | cv2.WARP_INVERSE_MAP
+    return cv2.warpAffine(image, M, (S, S), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def _view_points(scene: SceneData, views: ViewSet, hyp: Hypothesis) -> np.ndarray:
+    """(n, 2) the view's edge points mapped into the scene by ``hyp``."""
+    n = int(views.count[hyp.view])
+    p = views.points[hyp.view, :n].astype(np.float64) * (_focal_ratio(scene, views) * hyp.scale)
+    c, s = math.cos(hyp.alpha), math.sin(hyp.alpha)
+    return hyp.center_px + p @ np.array([[c, s], [-s, c]])
+
+
+def hypothesis_region(scene: SceneData, views: ViewSet, hyp: Hypothesis) -> tuple[np.ndarray, np.ndarray]:
+    """The view's silhouette under ``hyp``: (h, w) bool mask inside its box, and the box (4,) int xyxy.
+
+    The box is the silhouette's, clipped to the image (empty, x1 = x0, when none of it is inside).
+    """
+    S = views.cue_mask.shape[1]
+    M = _crop_affine(scene, views, hyp)
+    corners = np.array([[-0.5, -0.5, 1.0], [S - 0.5, -0.5, 1.0], [-0.5, S - 0.5, 1.0], [S - 0.5, S - 0.5, 1.0]])
+    xy = corners @ M.T
+    h, w = scene.depth.shape
+    x0, y0 = (int(np.clip(np.floor(v), 0, lim)) for v, lim in zip(xy.min(axis=0), (w, h), strict=True))
+    x1, y1 = (int(np.clip(np.ceil(v), 0, lim)) for v, lim in zip(xy.max(axis=0), (w, h), strict=True))
+    box = np.array([x0, y0, max(x1, x0), max(y1, y0)])
+    if x1 <= x0 or y1 <= y0:
+        return np.zeros((0, 0), bool), box
+    shifted = M - np.array([[0.0, 0.0, x0], [0.0, 0.0, y0]])
+    warped = cv2.warpAffine(
+        views.cue_mask[hyp.view].astype(np.uint8), shifted, (x1 - x0, y1 - y0), flags=cv2.INTER_NEAREST
+    )
+    rows, cols = np.nonzero(warped)
+    if len(rows) == 0:
+        return np.zeros((0, 0), bool), np.array([x0, y0, x0, y0])
+    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+    return warped[r0:r1, c0:c1] > 0, np.array([x0 + c0, y0 + r0, x0 + c1, y0 + r1])
+
+
+def _edge_distance(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: SearchSettings) -> float:
+    """Eq. 9 for edges: the view's edges the scene lacks plus the scene's edges the view lacks, over the view's count.
+
+    A view point counts as missing by its distance to the nearest scene edge, truncated at
+    ``edge_truncation_px`` and divided by it (a directed chamfer distance); a scene edge
+    pixel inside the silhouette (shrunk by the truncation distance) and farther than it from every
+    view point counts as extra: the texture a textureless part does not have.
+    """
+    q = _view_points(scene, views, hyp)
+    n = len(q)
+    h, w = scene.depth.shape
+    col, row = np.rint(q[:, 0]).astype(np.int64), np.rint(q[:, 1]).astype(np.int64)
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    tr = settings.edge_truncation_px
+    near = np.minimum(scene.edge_dt[row[inside], col[inside]], tr) / tr
+    missing = float(near.sum() + np.count_nonzero(~inside))
+    region, (x0, y0, x1, y1) = hypothesis_region(scene, views, hyp)
+    extra = 0.0
+    if region.size:
+        core = cv2.erode(region.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=int(tr)) > 0
+        drawn = np.full(region.shape, 255, np.uint8)
+        keep = inside & (col >= x0) & (col < x1) & (row >= y0) & (row < y1)
+        drawn[row[keep] - y0, col[keep] - x0] = 0
+        far = cv2.distanceTransform(drawn, cv2.DIST_L2, 3) > tr
+        extra = float(np.count_nonzero(core & far & (scene.edge_dt[y0:y1, x0:x1] == 0)))
+    return (missing + extra) / max(n, 1)
+
+
+def cue_distances(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: SearchSettings) -> np.ndarray:
+    """(4,) edge, intensity, depth and normal distances of ``hyp`` (:data:`CUES`; NaN: not measurable).
+
+    Also sets ``hyp.distance_m`` from the depth cue.
+    """
+    v = hyp.view
+    S = views.cue_mask.shape[1]
+    M = _crop_affine(scene, views, hyp)
+    mask = views.cue_mask[v]
+    out = np.full(len(CUES), np.nan)
+    n = int(views.count[v])
+    if not mask.any() or n == 0:
+        out[0] = 1.0  # nothing of the view to compare: the worst edge distance
+        return out
+    out[0] = _edge_distance(scene, views, hyp, settings)
+    # intensity: mean absolute difference of the mean-normalised grey levels on the view's mask
+    g_s = _warp(scene.grey, M, S).astype(np.float64)[mask]
+    g_v = views.cue_grey[v].astype(np.float64)[mask]
+    if g_s.mean() > 1.0 and g_v.mean() > 1.0:
+        out[1] = float(np.mean(np.abs(g_s / g_s.mean() - g_v / g_v.mean())))
+    # depth: the scene's depth against the view's relative depth at the fitted distance
+    d_s = _warp(scene.depth, M, S, nearest=True)[mask].astype(np.float64)
+    rel = views.cue_depth[v].astype(np.float64)[mask]
+    ok = d_s > 0
+    if ok.sum() >= max(5, 0.2 * mask.sum()):
+        hyp.distance_m = float(np.median(d_s[ok] - rel[ok]))
+        inside = _depth_distance(d_s[ok] - rel[ok], np.argwhere(mask)[ok], settings.depth_truncation_m)
+        region, box = hypothesis_region(scene, views, hyp)
+        step = _silhouette_step(scene, region, box, settings) if region.size else float("nan")
+        out[2] = inside if np.isnan(step) else 0.5 * (inside + step)
+        # normals: the view's normals turned by the hypothesis against the scene's
+        n_s = _warp(scene.normals, M, S, nearest=True)[mask].astype(np.float64)
+        R = hypothesis_rotation(scene, views, hyp) @ views.cam_from_obj[v, :3, :3].T
+        n_v = (views.cue_normal[v].astype(np.float64)[mask] / 127.0) @ R.T
+        good = ok & (np.linalg.norm(n_s, axis=1) > 0.5)
+        if good.sum() >= 5:
+            cos = np.clip(np.sum(n_s[good] * n_v[good], axis=1), 0.0, 1.0)
+            out[3] = float(1.0 - cos.mean())
+    return out
+
+
+def _depth_distance(offset_m: np.ndarray, pixels: np.ndarray, truncation_m: float) -> float:
+    """Mean truncated residual of the scene-minus-view depth after a robust plane in the crop pixels.
+
+    A plane (not just an offset) absorbs the few degrees of tilt between the nearest training view
+    and the real one, which on a 40 cm board move the ends by centimetres.
+    """
+    A = np.concatenate([pixels.astype(np.float64), np.ones((len(pixels), 1))], axis=1)
+    w = np.ones(len(offset_m))
+    for _ in range(3):
+        coef, *_ = np.linalg.lstsq(A * w[:, None], offset_m * w, rcond=None)
+        res = np.abs(offset_m - A @ coef)
+        w = (res < truncation_m).astype(np.float64)
+        if w.sum() < 3:
+            break
+    return float(np.minimum(res, truncation_m).mean() / truncation_m)
+
+
+def _silhouette_step(scene: SceneData, region: np.ndarray, box: np.ndarray, settings: SearchSettings) -> float:
+    """Share of a band just outside the silhouette that is not behind the object's surface.
+
+    Past an object's outline the scene is farther than the object's surface (extrapolated by a
+    robust plane); a hypothesis laid over a larger flat part, or the floor, has the same surface
+    continue past its outline. NaN when too few band pixels have depth.
+    """
+    pad = int(settings.silhouette_band_px) + 2
+    h, w = scene.depth.shape
+    x0, y0, x1, y1 = (int(v) for v in box)
+    X0, Y0, X1, Y1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
+    mask = np.zeros((Y1 - Y0, X1 - X0), np.uint8)
+    mask[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0] = region
+    kernel = np.ones((3, 3), np.uint8)
+    band = (cv2.dilate(mask, kernel, iterations=int(settings.silhouette_band_px)) > 0) & ~(cv2.dilate(mask, kernel) > 0)
+    inner = cv2.erode(mask, kernel, iterations=2) > 0
+    depth = scene.depth[Y0:Y1, X0:X1]
+    rr, cc = np.nonzero(inner & (depth > 0))
+    br, bc = np.nonzero(band & (depth > 0))
+    if len(rr) < 10 or len(br) < 10:
+        return float("nan")
+    A = np.stack([cc, rr, np.ones(len(rr))], axis=1).astype(np.float64)
+    z = depth[rr, cc].astype(np.float64)
+    keep = np.ones(len(z), bool)
+    for _ in range(2):
+        coef, *_ = np.linalg.lstsq(A[keep], z[keep], rcond=None)
+        res = np.abs(z - A @ coef)
+        keep = res <= max(3.0 * float(np.median(res)), 1e-3)
+    behind = depth[br, bc] - (np.stack([bc, br, np.ones(len(br))], axis=1) @ coef)
+    return float(np.mean(behind < settings.silhouette_step_m))
+
+
+def _ray(intr: CameraIntrinsics, px: np.ndarray) -> np.ndarray:
+    r = np.array([(px[0] - intr.cx) / intr.fx, (px[1] - intr.cy) / intr.fy, 1.0])
+    return r / np.linalg.norm(r)
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(3, 3) the smallest rotation taking unit ``a`` to unit ``b``."""
+    v = np.cross(a, b)
+    s, c = float(np.linalg.norm(v)), float(a @ b)
+    if s < 1e-12:
+        return np.eye(3)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx * ((1 - c) / (s * s))
+
+
+def hypothesis_rotation(scene: SceneData, views: ViewSet, hyp: Hypothesis) -> np.ndarray:
+    """(3, 3) ``cam_from_obj`` rotation: the view's, turned by ``α`` about the axis, then onto the ray."""
+    c, s = math.cos(hyp.alpha), math.sin(hyp.alpha)
+    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    ray = _ray(scene.intrinsics, hyp.center_px)
+    return _rotation_between(np.array([0.0, 0.0, 1.0]), ray) @ rz @ views.cam_from_obj[hyp.view, :3, :3]
+
+
+def hypothesis_pose(scene: SceneData, views: ViewSet, hyp: Hypothesis, model_center: np.ndarray) -> np.ndarray:
+    """(4, 4) ``cam_from_obj`` of ``hyp`` (the depth cue's distance when measured, else ``distance_m / sc``)."""
+    R = hypothesis_rotation(scene, views, hyp)
+    ray = _ray(scene.intrinsics, hyp.center_px)
+    if np.isfinite(hyp.distance_m):
+        centre = ray * (hyp.distance_m / ray[2])
+    else:
+        centre = ray * (views.distance_m / hyp.scale)
+    pose = np.eye(4)
+    pose[:3, :3] = R
+    pose[:3, 3] = centre - R @ np.asarray(model_center, dtype=np.float64)
+    return pose
+
+
+def search_object(
+    scene: SceneData, views: ViewSet, settings: SearchSettings, *, coarse_only: bool = False
+) -> list[Hypothesis]:
+    """The object's hypotheses, refined and with their confidence (eq. 7), best first."""
+    if len(scene.particles) == 0:
+        return []
+    hyps = _coarse(scene, views, settings, np.flatnonzero(views.coarse))
+    if not coarse_only:
+        hyps = [_refine(scene, views, h, settings) for h in hyps]
+    for h in hyps:
+        h.cues = cue_distances(scene, views, h, settings)
+        h.confidence = float(confidence_rate(h.cues, np.asarray(settings.cue_offset), np.asarray(settings.cue_slope)))
+    hyps.sort(key=lambda h: -h.confidence)
+    return hyps
