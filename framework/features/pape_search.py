@@ -398,24 +398,25 @@ def score_hypotheses(
         view, alpha, scale: (H,) view index, rad, ``sc``; center_px: (H, 2).
     """
     h, w = scene.depth.shape
-    k = _focal_ratio(scene, views)
     P = min(views.points.shape[1], settings.refine_points)
-    p = views.points[view, :P].astype(np.float64) * k  # (H, P, 2)
-    c, s = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
-    x = center_px[:, 0:1] + scale[:, None] * (c * p[..., 0] - s * p[..., 1])
-    y = center_px[:, 1:2] + scale[:, None] * (s * p[..., 0] + c * p[..., 1])
-    valid = np.arange(p.shape[1])[None, :] < views.count[view][:, None]
-    col, row = np.rint(x).astype(np.int64), np.rint(y).astype(np.int64)
-    valid &= (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    col, row = np.clip(col, 0, w - 1), np.clip(row, 0, h - 1)
-    b = _bins(views.orientation[view, :P] + alpha[:, None], settings.orientation_bins)
-    phi = scene.phi[b, row, col]
-    d = scene.depth_near[row, col]
-    pred = views.distance_m / scale[:, None] + views.rel_depth[view, :P]
-    kd = np.exp(-0.5 * np.square((d - pred) / settings.depth_sigma_m))
+    p = views.points[view, :P] * np.float32(_focal_ratio(scene, views))  # (H, P, 2) float32
+    c, s = np.cos(alpha).astype(np.float32)[:, None], np.sin(alpha).astype(np.float32)[:, None]
+    sc = scale.astype(np.float32)[:, None]
+    x = center_px[:, 0:1].astype(np.float32) + sc * (c * p[..., 0] - s * p[..., 1])
+    y = center_px[:, 1:2].astype(np.float32) + sc * (s * p[..., 0] + c * p[..., 1])
+    col, row = np.rint(x).astype(np.int32), np.rint(y).astype(np.int32)
+    valid = (np.arange(P)[None, :] < views.count[view][:, None]) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    flat = np.clip(row, 0, h - 1) * w + np.clip(col, 0, w - 1)
+    B = settings.orientation_bins
+    b = np.floor((views.orientation[view, :P] + alpha.astype(np.float32)[:, None]) * np.float32(B / np.pi))
+    phi = scene.phi.reshape(-1)[(b.astype(np.int32) % B) * (h * w) + flat]
+    d = scene.depth_near.reshape(-1)[flat]
+    pred = np.float32(views.distance_m) / sc + views.rel_depth[view, :P]
+    with np.errstate(invalid="ignore"):
+        kd = np.where((d > 0) & np.isfinite(pred), np.exp(-0.5 * np.square((d - pred) / settings.depth_sigma_m)), 0.0)
     kd = np.where((d > 0) & np.isfinite(pred), kd, settings.depth_missing)
-    kc = hue_kernel(scene.hue[row, col], views.hue[view, :P], settings.hue_kappa, settings.hue_missing)
-    total = np.sum(np.where(valid, phi * kd * kc, 0.0), axis=1)
+    kc = hue_kernel(scene.hue.reshape(-1)[flat], views.hue[view, :P], settings.hue_kappa, settings.hue_missing)
+    total = np.sum(np.where(valid, phi * kd * kc, 0.0), axis=1, dtype=np.float64)
     n = np.maximum(views.count[view], 1).astype(np.float64)
     return total / np.minimum(n, P) * np.power(n, 1.0 - settings.weight_c)
 

@@ -82,7 +82,7 @@ class ViewSet:
         rest, azimuth_deg, elevation_deg: (V,) rest index and camera angles of each view.
         coarse: (V,) bool, the coarse-search views.
         points: (V, P, 2) float32 edge points relative to the centre pixel, px at ``focal_px``.
-        orientation: (V, P) float32 edge tangents, rad in [0, π).
+        orientation: (V, P) float32 edge tangents, rad in [0, π) (0 in the padding).
         rel_depth: (V, P) float32 depth minus ``distance_m``, metres (NaN: none).
         hue: (V, P) float32 hue in [0, 1) (NaN: none).
         count: (V,) int32 valid slots per view (the rest are padding).
@@ -133,6 +133,7 @@ class ViewSet:
         scalars = {"obj_id": int, "cue_px": float, "focal_px": float, "distance_m": float, "diameter_m": float}
         scalars |= {"azimuth_step_deg": float, "elevation_step_deg": float}
         kw = {f.name: arrays[f.name] for f in fields(cls)}
+        kw["orientation"] = np.nan_to_num(kw["orientation"])  # padding slots: any angle, masked by count
         for name, kind in scalars.items():
             kw[name] = kind(kw[name])
         return cls(**kw)
@@ -305,7 +306,7 @@ def render_views(
         elevation_deg=el_d.astype(np.float32),
         coarse=co.astype(bool),
         points=col["pts"],
-        orientation=col["ori"],
+        orientation=np.nan_to_num(col["ori"]),
         rel_depth=col["dep"],
         hue=col["hue"],
         count=col["count"].astype(np.int32),
