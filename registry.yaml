@@ -218,3 +218,17 @@ methods:
     paper: "004"
     requires: [rgb, mesh]
     summary: PAPE's pose - the PAPE detector's hypothesis as is, or PAPE's view search inside any other detection's box.
+
+  - name: detectors.linemod
+    stage: detector
+    entry: posekit.plugins.detectors.linemod:LinemodDetector
+    paper: "004"
+    requires: [rgb, depth, mesh]
+    summary: LINEMOD peer baseline (OpenCV cv2.linemod, colour gradients + depth normals) on templates rendered over a view sphere; whole-image match, depth check, per-object NMS, a 6-DoF pose per detection.
+
+  - name: estimators.linemod
+    stage: estimator
+    entry: posekit.plugins.estimators.linemod:LinemodEstimator
+    paper: "004"
+    requires: [rgb, depth, mesh]
+    summary: The LINEMOD detection's own pose, or for any other box (ground truth, a learned detector) the best LINEMOD template matched inside it.
