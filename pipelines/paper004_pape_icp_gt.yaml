@@ -5,4 +5,4 @@ description: >
 nodes:
   detect: {uses: detectors.ground_truth}
   init:   {uses: estimators.pape, inputs: [detect]}
-  refine: {uses: refiners.open3d_icp, inputs: [init]}
+  refine: {uses: refiners.open3d_icp, inputs: [init], params: {support_gap_m: 0.008, max_correspondence_m: 0.02}}
