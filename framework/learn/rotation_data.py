@@ -26,13 +26,13 @@ import cv2
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
+from posekit.datasets.shaded import shade_render, shot_lights
 from posekit.datasets.synth.resting import choose_resting_pose, resting_poses
 from posekit.datasets.textures import TEXTURES, sensor_rgb
 from posekit.errors import InputError
 from posekit.geometry.render import ModelRenderer
 from posekit.learn.data.backgrounds import BackgroundBank
 from posekit.learn.data.config import CutPasteConfig
-from posekit.learn.data.shots import _lights, _shade
 from posekit.types import CameraIntrinsics, ObjectModel
 
 __all__ = ["RotationCrop", "RotationDataConfig", "RotationSampler", "resting_rotation"]
@@ -179,8 +179,8 @@ class RotationSampler:
         mask = out.depth > 0
         if mask.sum() < 16:
             return None
-        lights, ambient = _lights(rng, cfg.augment)
-        linear = _shade(model, out, intr, rot, lights, ambient)
+        lights, ambient = shot_lights(rng, cfg.augment)
+        linear = shade_render(model, out, intr, rot, lights, ambient)
         return self._compose(linear, mask, rng), rot
 
     def _compose(self, linear: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> np.ndarray:
