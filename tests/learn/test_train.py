@@ -158,9 +158,8 @@ def test_cli_train_rejects_a_bad_kind_and_no_models(capsys, tmp_path: Path) -> N
     from posekit.cli import main
 
     assert main(["train", "segmenter", "--scenario", "retail-fallen", "--out", str(tmp_path)]) == 2
-    assert "kind: expected one of ['detector', 'keypoints', 'rotation', 'grid-transformer'], got 'segmenter'" in (
-        capsys.readouterr().err
-    )
+    kinds = "['detector', 'keypoints', 'rotation', 'grid-transformer', 'pape']"
+    assert f"kind: expected one of {kinds}, got 'segmenter'" in capsys.readouterr().err
     assert main(["train", "detector", "--out", str(tmp_path)]) == 2
     assert "give --models" in capsys.readouterr().err
 

@@ -195,3 +195,22 @@ def test_views_are_cached_by_mesh_content(monkeypatch) -> None:
     assert calls == ["board_long"]
     pape_model.load_view_sets({1: get_object("board_wide", 1)}, params)
     assert calls == ["board_long", "board_wide"]
+
+
+def test_cli_train_pape_writes_a_folder_the_stages_read(capsys, tmp_path) -> None:
+    """``posekit train pape`` renders a folder of meshes; its folder is what ``model_path`` reads."""
+    import trimesh
+
+    from posekit import load_models
+    from posekit.cli import main
+
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    trimesh.creation.box((0.20, 0.10, 0.02)).export(meshes / "plate.ply")
+    out = tmp_path / "pape"
+    assert main(["train", "pape", "--models", str(meshes), "--out", str(out)]) == 0
+    assert (out / "model.json").is_file() and (out / "obj_000001.npz").is_file()
+    assert "obj_000001.npz" in capsys.readouterr().out
+    models = load_models(meshes)
+    views = pape_model.load_view_sets(models, PapeDetector.Params(model_path=str(out)))
+    assert len(views[1]) > 100
