@@ -34,6 +34,7 @@ from rich.progress import Progress
 
 from posekit.datasets.synth import Synthesizer
 from posekit.geometry.render import render_instance_masks
+from posekit.metrics.detection import box_iou
 from posekit.metrics.pose_errors import re_deg
 from posekit.metrics.symmetry import symmetry_transforms
 from posekit.runner import load_pipeline
@@ -105,28 +106,19 @@ def _boxes(frame, models, poses: list[tuple[int, np.ndarray]]) -> np.ndarray:
     return out
 
 
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    w = min(a[2], b[2]) - max(a[0], b[0])
-    h = min(a[3], b[3]) - max(a[1], b[1])
-    inter = max(w, 0.0) * max(h, 0.0)
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return float(inter / union) if union > 0 else 0.0
-
-
 def match(frame, models, est: list[tuple[int, np.ndarray, float]]) -> dict:
     """DO, TP and FP at IoU 0.9 and 0.5, and the pose errors of the IoU-0.5 matches."""
     gt_boxes = _boxes(frame, models, [(g.obj_id, g.cam_from_obj) for g in frame.gt])
     order = sorted(range(len(est)), key=lambda i: -est[i][2])
     boxes = _boxes(frame, models, [(est[i][0], est[i][1]) for i in order])
+    iou = box_iou(boxes, gt_boxes) if len(boxes) and len(gt_boxes) else np.zeros((len(boxes), len(gt_boxes)))
     out: dict = {"DO": len(est)}
     for thr in (0.9, 0.5):
         used: set[int] = set()
         errors = []
         for k, i in enumerate(order):
             obj, P, _ = est[i]
-            cands = [
-                (j, _iou(boxes[k], gt_boxes[j])) for j, g in enumerate(frame.gt) if g.obj_id == obj and j not in used
-            ]
+            cands = [(j, float(iou[k, j])) for j, g in enumerate(frame.gt) if g.obj_id == obj and j not in used]
             j, best = max(cands, key=lambda c: c[1], default=(-1, 0.0))
             if best >= thr:
                 used.add(j)

@@ -33,6 +33,7 @@ from pydantic import BaseModel, Field, field_validator
 from posekit.datasets.shaded import shade_render, shot_lights
 from posekit.datasets.textures import sensor_rgb
 from posekit.errors import InputError
+from posekit.geometry.camera import optical_axis_to_ray
 from posekit.geometry.render import ModelRenderer
 from posekit.metrics.detection import box_iou
 from posekit.modelcache import TrainedModelCache
@@ -45,7 +46,6 @@ __all__ = [
     "LinemodTemplates",
     "MatchPose",
     "PosedMatch",
-    "align_optical_axis",
     "inplane_angles_rad",
     "inplane_rotations",
     "make_detector",
@@ -605,18 +605,6 @@ def match_templates(
     return [LinemodMatch(int(m.template_id), int(m.x) + x0, int(m.y) + y0, float(m.similarity)) for m in matches]
 
 
-def align_optical_axis(ray: np.ndarray) -> np.ndarray:
-    """(3, 3) the smallest rotation taking the optical axis (0, 0, 1) to the unit ``ray`` (3,)."""
-    r = np.asarray(ray, dtype=np.float64) / np.linalg.norm(ray)
-    axis = np.array([-r[1], r[0], 0.0])  # (0, 0, 1) × r
-    s, c = float(np.linalg.norm(axis)), float(r[2])
-    if s < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    k = axis / s
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)
-
-
 @dataclass(frozen=True)
 class MatchPose:
     """The pose a match implies.
@@ -681,7 +669,7 @@ def pose_from_match(
             return None
         scale = ref / distance
     inliers = float(np.count_nonzero(np.abs(resid - (distance - ref)) <= tolerance_m)) / max(len(samples), 1)
-    rotation = align_optical_axis(ray) @ bank.rotations[k]
+    rotation = optical_axis_to_ray(ray) @ bank.rotations[k]
     cam_from_obj = np.eye(4)
     cam_from_obj[:3, :3] = rotation
     cam_from_obj[:3, 3] = ray * distance - rotation @ model.center

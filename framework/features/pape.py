@@ -34,6 +34,8 @@ __all__ = [
     "edge_features",
     "feature_weight",
     "hue_kernel",
+    "hue_map",
+    "near_depth",
     "orientation_kernel",
 ]
 
@@ -94,6 +96,8 @@ def edge_features(
     min_saturation: float = 0.15,
     region: tuple[int, int, int, int] | None = None,
     mask: np.ndarray | None = None,
+    depth_near: np.ndarray | None = None,
+    hue: np.ndarray | None = None,
 ) -> EdgeFeatures:
     """Canny edge points with their tangent orientation, depth and hue (§II-D).
 
@@ -106,6 +110,8 @@ def edge_features(
         min_saturation: HSV saturation in [0, 1] below which a pixel has no hue.
         region: (x0, y0, x1, y1) pixel box the points must lie in (None: the image).
         mask: (H, W) bool the points must lie on (None: anywhere).
+        depth_near, hue: the frame's :func:`near_depth` and :func:`hue_map`, when the caller has
+            them already (else computed here).
     """
     grey = _grey(rgb)
     if blur_sigma_px > 0:
@@ -122,19 +128,27 @@ def edge_features(
     gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)[rows, cols]
     gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)[rows, cols]
     orientation = np.mod(np.arctan2(gy, gx) + np.float32(np.pi / 2), np.float32(np.pi)).astype(np.float32)
-    if depth_m is None:
-        depth = np.full(len(rows), np.nan, np.float32)
-    else:
-        near = near_depth(depth_m, depth_window)[rows, cols]
+    if depth_near is None and depth_m is not None:
+        depth_near = near_depth(depth_m, depth_window)
+    depth = np.full(len(rows), np.nan, np.float32)
+    if depth_near is not None:
+        near = depth_near[rows, cols]
         depth = np.where(near > 0, near, np.nan).astype(np.float32)
-    hue = np.full(len(rows), np.nan, np.float32)
-    image = np.asarray(rgb)
-    if image.ndim == 3:
-        hsv = cv2.cvtColor(cv2.GaussianBlur(image.astype(np.uint8), (3, 3), 0), cv2.COLOR_RGB2HSV_FULL)[rows, cols]
-        sat = hsv[:, 1].astype(np.float32) / 255.0
-        hue = np.where(sat >= min_saturation, hsv[:, 0].astype(np.float32) / 256.0, np.nan).astype(np.float32)
+    if hue is None and np.asarray(rgb).ndim == 3:
+        hue = hue_map(rgb, min_saturation)
+    hue_at = np.full(len(rows), np.nan, np.float32) if hue is None else hue[rows, cols]
     points = np.stack([cols, rows], axis=1).astype(np.float32)
-    return EdgeFeatures(points, orientation, depth, hue)
+    return EdgeFeatures(points, orientation, depth, hue_at)
+
+
+def hue_map(rgb: np.ndarray, min_saturation: float = 0.15) -> np.ndarray:
+    """(H, W) float32 HSV hue in [0, 1) of the lightly blurred image; NaN below ``min_saturation``.
+
+    ``rgb``: (H, W, 3) uint8.
+    """
+    hsv = cv2.cvtColor(cv2.GaussianBlur(np.asarray(rgb, np.uint8), (3, 3), 0), cv2.COLOR_RGB2HSV_FULL)
+    keep = hsv[..., 1] >= min_saturation * 255.0
+    return np.where(keep, hsv[..., 0].astype(np.float32) / 256.0, np.nan).astype(np.float32)
 
 
 def orientation_kernel(a1: np.ndarray, a2: np.ndarray, kappa: float) -> np.ndarray:

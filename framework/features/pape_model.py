@@ -24,6 +24,7 @@ from pydantic import BaseModel, Field
 from posekit.errors import ConfigError, InputError
 from posekit.features.pape_search import (
     Hypothesis,
+    SceneData,
     SearchSettings,
     hypothesis_pose,
     hypothesis_region,
@@ -39,6 +40,7 @@ __all__ = [
     "PapeMatch",
     "PapeParams",
     "find_objects",
+    "frame_scene",
     "load_view_sets",
     "match_extra",
     "view_set_file",
@@ -223,34 +225,40 @@ def _overlap(a: np.ndarray, b: np.ndarray) -> float:
     return float(max(w, 0) * max(h, 0) / smaller) if smaller > 0 else 0.0
 
 
+def frame_scene(frame: Frame, params: PapeParams, rng: np.random.Generator) -> SceneData:
+    """The frame's PAPE features and maps (:func:`~posekit.features.pape_search.prepare_scene`).
+
+    Gravity comes from the frame's extrinsics when ``params.gravity`` (base +z up).
+    """
+    if frame.rgb is None:
+        raise InputError("PAPE: the frame has no RGB image")
+    up = None
+    if params.gravity and frame.base_from_cam is not None:
+        up = np.asarray(frame.base_from_cam, dtype=np.float64)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    return prepare_scene(frame.rgb, frame.depth, frame.intrinsics, params.settings(), rng, up_cam=up)
+
+
 def find_objects(
-    frame: Frame,
+    scene: SceneData,
     models: Mapping[int, ObjectModel],
     views: Mapping[int, ViewSet],
     params: PapeParams,
-    rng: np.random.Generator,
     *,
     threshold: float,
-    region: tuple[int, int, int, int] | None = None,
     max_overlap: float = 0.5,
 ) -> list[PapeMatch]:
     """The accepted hypotheses of every object in ``views`` (confidence ≥ ``threshold``), best first.
 
     Hypotheses of all objects compete: one whose box overlaps a more confident one's by more than
     ``max_overlap`` (of the smaller box) is dropped, so a region goes to the object that explains it best.
+    The search uses ``scene``'s particles (:func:`~posekit.features.pape_search.with_particles`).
     """
-    if frame.rgb is None:
-        raise InputError("PAPE: the frame has no RGB image")
     settings = params.settings()
-    up = None
-    if params.gravity and frame.base_from_cam is not None:
-        up = np.asarray(frame.base_from_cam, dtype=np.float64)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
-    scene = prepare_scene(frame.rgb, frame.depth, frame.intrinsics, settings, rng, region=region, up_cam=up)
     found: list[tuple[int, Hypothesis]] = []
     for oid, vs in views.items():
         found.extend((oid, h) for h in search_object(scene, vs, settings) if h.confidence >= threshold)
     found.sort(key=lambda item: -item[1].confidence)
-    h, w = frame.rgb.shape[:2]
+    h, w = scene.depth.shape
     kept: list[PapeMatch] = []
     for oid, hyp in found:
         region_mask, box = hypothesis_region(scene, views[oid], hyp)

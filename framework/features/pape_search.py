@@ -27,6 +27,7 @@ is ``distance_m / sc`` away) and the image position ``t`` of the object's centre
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -39,10 +40,12 @@ from posekit.features.pape import (
     confidence_rate,
     edge_features,
     hue_kernel,
+    hue_map,
+    near_depth,
     orientation_kernel,
 )
 from posekit.features.pape_views import ViewSet
-from posekit.geometry.camera import depth_to_point_map
+from posekit.geometry.camera import depth_to_point_map, optical_axis_to_ray
 from posekit.geometry.normals import normals_from_point_map
 from posekit.types import CameraIntrinsics
 
@@ -55,6 +58,7 @@ __all__ = [
     "hypothesis_pose",
     "prepare_scene",
     "search_object",
+    "with_particles",
 ]
 
 #: The confidence cues, in the order of :attr:`SearchSettings.cue_offset` and ``cue_slope``.
@@ -157,7 +161,7 @@ def prepare_scene(
     region: tuple[int, int, int, int] | None = None,
     up_cam: np.ndarray | None = None,
 ) -> SceneData:
-    """Features and maps of a frame (edge points inside ``region`` only, when given).
+    """Features and maps of a frame; the Monte-Carlo particles from inside ``region`` only, when given.
 
     ``up_cam`` (the world's up in the camera frame, from the extrinsics) narrows the coarse
     search: an object resting on a horizontal plane is seen from the elevation and in-plane
@@ -165,9 +169,9 @@ def prepare_scene(
     """
     h, w = rgb.shape[:2]
     depth = np.zeros((h, w), np.float32) if depth_m is None else np.asarray(depth_m, np.float32)
-    edges = edge_features(rgb, depth if depth_m is not None else None, canny=settings.canny, region=region)
-    pick = rng.permutation(len(edges))[: settings.particles_scene]
-    particles = edges.take(np.sort(pick))
+    depth_near = near_depth(depth, 5)
+    hue = hue_map(rgb)
+    edges = edge_features(rgb, canny=settings.canny, depth_near=depth_near, hue=hue)
     B = settings.orientation_bins
     centres = (np.arange(B) + 0.5) * (np.pi / B)
     cols = np.clip(np.rint(edges.points[:, 0]).astype(np.int64), 0, w - 1)
@@ -175,37 +179,48 @@ def prepare_scene(
     k = orientation_kernel(edges.orientation[:, None], centres[None, :], settings.kappa).astype(np.float32)
     phi = np.zeros((B, h * w), np.float32)
     flat = rows * w + cols
-    for b in range(B):
-        phi[b] = np.bincount(flat, weights=k[:, b], minlength=h * w)
-    phi = phi.reshape(B, h, w)
     # a straight edge blurred by the position kernel peaks at 1 (an isolated point less); denser
     # texture saturates at 1, so it explains a view's point no better than one edge does
     s = settings.sigma_pos_px
     gain = np.float32(math.sqrt(2 * np.pi) * s)
     for b in range(B):
-        phi[b] = np.minimum(cv2.GaussianBlur(phi[b], (0, 0), s) * gain, 1.0)
-    from posekit.features.pape import near_depth
-
-    hsv = cv2.cvtColor(cv2.GaussianBlur(np.asarray(rgb, np.uint8), (3, 3), 0), cv2.COLOR_RGB2HSV_FULL)
-    hue = np.where(hsv[..., 1] >= 0.15 * 255, hsv[..., 0].astype(np.float32) / 256.0, np.nan).astype(np.float32)
-    grey = cv2.cvtColor(np.asarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY)
+        channel = np.bincount(flat, weights=k[:, b], minlength=h * w).astype(np.float32).reshape(h, w)
+        phi[b] = np.minimum(cv2.GaussianBlur(channel, (0, 0), s) * gain, 1.0).ravel()
     edge_img = np.full((h, w), 255, np.uint8)
     edge_img[rows, cols] = 0
-    edge_dt = cv2.distanceTransform(edge_img, cv2.DIST_L2, 3)
-    normals = normals_from_point_map(depth_to_point_map(_smooth_depth(depth, 3.0), intrinsics)).astype(np.float32)
-    return SceneData(
+    scene = SceneData(
         edges=edges,
-        particles=particles,
-        particle_bins=_bins(particles.orientation, B),
-        phi=phi,
-        depth_near=near_depth(depth, 5),
+        particles=edges,
+        particle_bins=np.zeros(0, np.int64),
+        phi=phi.reshape(B, h, w),
+        depth_near=depth_near,
         depth=depth,
         hue=hue,
-        grey=grey,
-        normals=normals,
-        edge_dt=edge_dt,
+        grey=cv2.cvtColor(np.asarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY),
+        normals=normals_from_point_map(depth_to_point_map(_smooth_depth(depth, 3.0), intrinsics)).astype(np.float32),
+        edge_dt=cv2.distanceTransform(edge_img, cv2.DIST_L2, 3),
         intrinsics=intrinsics,
         up_cam=None if up_cam is None else np.asarray(up_cam, np.float64) / np.linalg.norm(up_cam),
+    )
+    return with_particles(scene, settings, rng, region)
+
+
+def with_particles(
+    scene: SceneData, settings: SearchSettings, rng: np.random.Generator, region: tuple[int, int, int, int] | None
+) -> SceneData:
+    """``scene`` with new Monte-Carlo particles: ``L`` of its edge points, inside ``region`` when given.
+
+    The maps stay the frame's, so one prepared frame serves the searches of several boxes.
+    """
+    pool = np.arange(len(scene.edges))
+    if region is not None:
+        x0, y0, x1, y1 = region
+        p = scene.edges.points
+        pool = np.flatnonzero((p[:, 0] >= x0) & (p[:, 0] < x1) & (p[:, 1] >= y0) & (p[:, 1] < y1))
+    pick = np.sort(pool[rng.permutation(len(pool))[: settings.particles_scene]])
+    particles = scene.edges.take(pick)
+    return dataclasses.replace(
+        scene, particles=particles, particle_bins=_bins(particles.orientation, settings.orientation_bins)
     )
 
 
@@ -628,22 +643,12 @@ def _ray(intr: CameraIntrinsics, px: np.ndarray) -> np.ndarray:
     return r / np.linalg.norm(r)
 
 
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(3, 3) the smallest rotation taking unit ``a`` to unit ``b``."""
-    v = np.cross(a, b)
-    s, c = float(np.linalg.norm(v)), float(a @ b)
-    if s < 1e-12:
-        return np.eye(3)
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx * ((1 - c) / (s * s))
-
-
 def hypothesis_rotation(scene: SceneData, views: ViewSet, hyp: Hypothesis) -> np.ndarray:
     """(3, 3) ``cam_from_obj`` rotation: the view's, turned by ``α`` about the axis, then onto the ray."""
     c, s = math.cos(hyp.alpha), math.sin(hyp.alpha)
     rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     ray = _ray(scene.intrinsics, hyp.center_px)
-    return _rotation_between(np.array([0.0, 0.0, 1.0]), ray) @ rz @ views.cam_from_obj[hyp.view, :3, :3]
+    return optical_axis_to_ray(ray) @ rz @ views.cam_from_obj[hyp.view, :3, :3]
 
 
 def hypothesis_pose(scene: SceneData, views: ViewSet, hyp: Hypothesis, model_center: np.ndarray) -> np.ndarray:

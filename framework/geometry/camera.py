@@ -25,6 +25,7 @@ __all__ = [
     "check_depth",
     "depth_pyramid",
     "depth_to_point_map",
+    "optical_axis_to_ray",
     "pixel_grid",
     "pixel_rays",
     "project",
@@ -252,3 +253,19 @@ def depth_pyramid(
         k = prev_k.scaled(0.5)
         out.append((_downsample2(prev_d, k.height, k.width, method), k))
     return out
+
+
+def optical_axis_to_ray(ray: Any) -> np.ndarray:
+    """(3, 3) the smallest rotation taking the optical axis (0, 0, 1) onto the direction of ``ray`` (3,).
+
+    A view rendered with the object on the optical axis, turned by it, is the view along the ray
+    (used to place a crop's, template's or training view's rotation at an off-centre pixel).
+    """
+    r = np.asarray(ray, dtype=np.float64) / np.linalg.norm(ray)
+    axis = np.array([-r[1], r[0], 0.0])  # (0, 0, 1) × r
+    s, c = float(np.linalg.norm(axis)), float(r[2])
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    k = axis / s
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from posekit.errors import ConfigError
+from posekit.geometry.camera import optical_axis_to_ray
 from posekit.geometry.se3 import project_to_rotation
 from posekit.learn.runtime import MODEL_JSON, ModelInfo, create_session, resolve_model
 
@@ -26,14 +27,7 @@ __all__ = ["RotationSession", "box_crop", "camera_rotation", "ray_rotation"]
 
 def ray_rotation(K: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """(3, 3) the smallest rotation taking the optical axis to the ray through pixel ``uv`` (2,)."""
-    ray = np.linalg.solve(np.asarray(K, dtype=np.float64), np.array([uv[0], uv[1], 1.0]))
-    ray /= np.linalg.norm(ray)
-    axis = np.cross([0.0, 0.0, 1.0], ray)
-    s, c = float(np.linalg.norm(axis)), float(ray[2])
-    if s < 1e-12:
-        return np.eye(3)
-    W = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]]) / s
-    return np.eye(3) + s * W + (1.0 - c) * W @ W
+    return optical_axis_to_ray(np.linalg.solve(np.asarray(K, dtype=np.float64), np.array([uv[0], uv[1], 1.0])))
 
 
 def box_crop(

@@ -17,7 +17,14 @@ from typing import ClassVar
 
 from pydantic import Field
 
-from posekit.features.pape_model import CONTRACT_PARAMS, PapeParams, find_objects, load_view_sets, match_extra
+from posekit.features.pape_model import (
+    CONTRACT_PARAMS,
+    PapeParams,
+    find_objects,
+    frame_scene,
+    load_view_sets,
+    match_extra,
+)
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame
 
@@ -41,9 +48,8 @@ class PapeDetector(Detector):
     def detect(self, *, frame: Frame, models: Models) -> list[Detection]:
         p = self.params
         views = load_view_sets(models, p)
-        matches = find_objects(
-            frame, models, views, p, self.rng(frame), threshold=p.confidence_threshold, max_overlap=p.max_overlap
-        )
+        scene = frame_scene(frame, p, self.rng(frame))
+        matches = find_objects(scene, models, views, p, threshold=p.confidence_threshold, max_overlap=p.max_overlap)
         return [
             Detection(
                 obj_id=m.obj_id,

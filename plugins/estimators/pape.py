@@ -14,7 +14,8 @@ from typing import ClassVar
 import numpy as np
 from pydantic import Field
 
-from posekit.features.pape_model import CONTRACT_PARAMS, PapeParams, find_objects, load_view_sets
+from posekit.features.pape_model import CONTRACT_PARAMS, PapeParams, find_objects, frame_scene, load_view_sets
+from posekit.features.pape_search import SceneData, with_particles
 from posekit.stages import Estimator, Models, StageParams
 from posekit.types import Detection, Frame, PoseHypothesis
 
@@ -37,6 +38,7 @@ class PapeEstimator(Estimator):
 
     def estimate(self, *, frame: Frame, detections: list[Detection], models: Models) -> list[PoseHypothesis]:
         out = []
+        scene = None  # the frame's maps, prepared once for all the boxes searched
         for i, det in enumerate(detections):
             if det.obj_id is None or det.obj_id not in models:
                 continue
@@ -46,21 +48,23 @@ class PapeEstimator(Estimator):
                     PoseHypothesis(obj_id=det.obj_id, cam_from_obj=np.asarray(pose), score=det.score, detection=det)
                 )
                 continue
-            found = self._search(frame, det, models, i)
+            scene = scene if scene is not None else frame_scene(frame, self.params, self.rng(frame))
+            found = self._search(scene, det, models, self.rng(frame, i))
             if found is not None:
                 out.append(found)
         return out
 
-    def _search(self, frame: Frame, det: Detection, models: Models, index: int) -> PoseHypothesis | None:
+    def _search(
+        self, scene: SceneData, det: Detection, models: Models, rng: np.random.Generator
+    ) -> PoseHypothesis | None:
         p = self.params
         one = {det.obj_id: models[det.obj_id]}
         views = load_view_sets(one, p)
         x0, y0, x1, y1 = (float(v) for v in det.bbox_xyxy)
         mx, my = p.box_margin * (x1 - x0), p.box_margin * (y1 - y0)
         region = (int(np.floor(x0 - mx)), int(np.floor(y0 - my)), int(np.ceil(x1 + mx)), int(np.ceil(y1 + my)))
-        matches = find_objects(
-            frame, one, views, p, self.rng(frame, index), threshold=p.confidence_threshold, region=region
-        )
+        boxed = with_particles(scene, p.settings(), rng, region)
+        matches = find_objects(boxed, one, views, p, threshold=p.confidence_threshold)
         inside = [m for m in matches if x0 <= m.hypothesis.center_px[0] <= x1 and y0 <= m.hypothesis.center_px[1] <= y1]
         if not inside:
             return None

@@ -10,6 +10,7 @@ import pytest
 
 from posekit.errors import InputError
 from posekit.features import linemod as lm
+from posekit.geometry.camera import optical_axis_to_ray
 from posekit.geometry.render import ModelRenderer
 from posekit.geometry.se3 import axis_angle_to_matrix, rotation_angle_deg
 from posekit.metrics.detection import box_iou
@@ -90,7 +91,7 @@ def test_pose_of_an_exact_template_view_off_axis(scene) -> None:
     ray = np.array([(230.0 - intr.cx) / intr.fx, (80.0 - intr.cy) / intr.fy, 1.0])
     ray /= np.linalg.norm(ray)
     cam_from_obj = np.eye(4)
-    cam_from_obj[:3, :3] = lm.align_optical_axis(ray) @ bank.rotations[k]
+    cam_from_obj[:3, :3] = optical_axis_to_ray(ray) @ bank.rotations[k]
     cam_from_obj[:3, 3] = ray * 0.52 - cam_from_obj[:3, :3] @ model.center
     out = ModelRenderer().render_scene(intr, [(model, cam_from_obj)])
     shade = np.clip(np.abs(out.normals[..., 2]), 0.2, 1.0)[..., None]
