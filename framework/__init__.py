@@ -10,25 +10,58 @@ Robot code loads a pipeline once and calls it per frame::
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from posekit.errors import ConfigError, DatasetError, InputError, PluginError, PosekitError
-from posekit.hookspecs import hookimpl
-from posekit.registry import get_registry
-from posekit.runner import FrameResult, Pipeline, load_pipeline
-from posekit.stages import Detector, Estimator, Grasper, Refiner, Selector, StageParams
-from posekit.types import (
-    CameraIntrinsics,
-    Detection,
-    Frame,
-    FrameId,
-    Grasp,
-    GroundTruthInstance,
-    ObjectModel,
-    PoseDiagnostics,
-    PoseHypothesis,
-)
+
+if TYPE_CHECKING:
+    from posekit.hookspecs import hookimpl
+    from posekit.registry import get_registry
+    from posekit.runner import FrameResult, Pipeline, load_pipeline
+    from posekit.stages import Detector, Estimator, Grasper, Refiner, Selector, StageParams
+    from posekit.types import (
+        CameraIntrinsics,
+        Detection,
+        Frame,
+        FrameId,
+        Grasp,
+        GroundTruthInstance,
+        ObjectModel,
+        PoseDiagnostics,
+        PoseHypothesis,
+    )
+
+#: Where each lazily bound public name lives: ``import posekit`` stays cheap for the CLI (no numpy,
+#: pydantic or pluggy until a name is used; PEP 562).
+_LAZY = {
+    "hookimpl": "posekit.hookspecs",
+    "get_registry": "posekit.registry",
+    **dict.fromkeys(("FrameResult", "Pipeline", "load_pipeline"), "posekit.runner"),
+    **dict.fromkeys(("Detector", "Estimator", "Grasper", "Refiner", "Selector", "StageParams"), "posekit.stages"),
+    **dict.fromkeys(
+        (
+            "CameraIntrinsics", "Detection", "Frame", "FrameId", "Grasp", "GroundTruthInstance", "ObjectModel",
+            "PoseDiagnostics", "PoseHypothesis",
+        ),
+        "posekit.types",
+    ),
+}  # fmt: skip
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'posekit' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __version__ = "0.1.0"
 
@@ -75,6 +108,7 @@ def read_frame(
         DatasetError: no such split, scene or image, or a malformed file (named in the message).
     """
     from posekit.datasets.bop import BopDataset
+    from posekit.types import FrameId
 
     data = BopDataset(dataset, split=split, split_type=split_type, scene_ids=[int(scene_id)])
     key = FrameId(int(scene_id), int(im_id))

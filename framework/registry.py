@@ -9,10 +9,12 @@ import, hook or any method fails validation is reported (with its distribution n
 
 from __future__ import annotations
 
+import contextlib
 import difflib
+import gc
 import importlib
 import importlib.metadata
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -70,11 +72,11 @@ class MethodInfo:
             self.cls = cls
         return self.cls
 
-    def describe(self) -> dict[str, Any]:
-        """JSON-serialisable description, params schema and defaults included."""
+    def describe(self, *, schema: bool = True) -> dict[str, Any]:
+        """JSON-serialisable description with the params' defaults, and their JSON schema unless ``schema=False``."""
         cls = self.load()
         params_cls = cls.Params
-        return {
+        described = {
             "name": self.name,
             "stage": self.stage,
             "paper": self.paper,
@@ -83,8 +85,10 @@ class MethodInfo:
             "distribution": self.distribution,
             "entry": self.entry,
             "defaults": params_cls().model_dump(mode="json"),
-            "params_schema": params_cls.model_json_schema(),
         }
+        if schema:
+            described["params_schema"] = params_cls.model_json_schema()
+        return described
 
 
 def validate_method_class(name: str, stage: str, cls: Any) -> list[str]:
@@ -223,7 +227,7 @@ class Registry:
             source = "registry.yaml"
         else:
             text, source = Path(path).read_text(encoding="utf-8"), str(path)
-        data = yaml.safe_load(text) or {}
+        data = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader)) or {}  # libyaml: 10× faster
         for i, entry in enumerate(data.get("methods") or []):
             where = f"{source}: methods[{i}]"
             missing = [k for k in ("name", "stage", "entry") if k not in entry]
@@ -307,8 +311,23 @@ class Registry:
     def hook(self) -> Any:
         return self.pm.hook
 
-    def describe(self, stage: str | None = None) -> list[dict[str, Any]]:
-        return [self.methods[n].describe() for n in self.names(stage)]
+    def describe(self, stage: str | None = None, *, schema: bool = True) -> list[dict[str, Any]]:
+        """Every method's :meth:`MethodInfo.describe`, in name order (``stage`` filters)."""
+        with _collection_paused():
+            return [self.methods[n].describe(schema=schema) for n in self.names(stage)]
+
+
+@contextlib.contextmanager
+def _collection_paused() -> Iterator[None]:
+    """No cyclic garbage collection while plugin modules import: their classes live for the process,
+    and the collector's passes over them are a tenth of ``posekit plugins``."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 _DEFAULT: Registry | None = None

@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-import numpy as np
 import typer
 
 from posekit.cli.annotate import annotate_app
 from posekit.cli.app import out_console
 from posekit.errors import ConfigError, InputError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 GRASP_HELP = (
     "Grasp points from picked mesh vertices: the vertex position and its outward vertex normal (trimesh: the "
@@ -51,7 +54,7 @@ def grasp_cmd(
     mesh_path, oid = _resolve_target(mesh, out, models, obj_id)
     if kind not in ("parallel", "suction"):
         raise ConfigError(f"unknown kind {kind!r} (expected parallel or suction)", field="--kind")
-    if width_mm is not None and not (np.isfinite(width_mm) and width_mm >= 1.0):
+    if width_mm is not None and not (math.isfinite(width_mm) and width_mm >= 1.0):
         raise ConfigError(f"expected a width of at least 1 mm, got {width_mm!r}", field="--width-mm")
     model = _load(mesh_path, oid, "mm" if models is not None else units)
     indices = list(vertex or [])
@@ -122,6 +125,7 @@ def grasp_points_at_vertices(
     Raises:
         ConfigError: an index outside ``0..N-1`` (named with the value) or a vertex without a normal.
     """
+    import numpy as np
     import trimesh
 
     n = len(vertices)
@@ -155,6 +159,7 @@ def pick_vertices(vertices: np.ndarray) -> list[int]:
     """
     if not _has_display():
         raise InputError("--pick: no display (DISPLAY and WAYLAND_DISPLAY are unset); give --vertex I instead")
+    import numpy as np
     import open3d as o3d
 
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(vertices, dtype=np.float64)))

@@ -38,7 +38,8 @@ def plugins_cmd(
         if stage not in STAGE_KINDS:
             raise ConfigError(f"unknown stage {stage!r} (expected one of {', '.join(STAGE_KINDS)})", field="--stage")
     registry = _registry()
-    methods = [registry.get(n).describe() for n in names] if names else registry.describe(stage)
+    full = bool(names or params or as_json)  # the table alone needs no JSON schemas
+    methods = [registry.get(n).describe() for n in names] if names else registry.describe(stage, schema=full)
     if as_json:
         payload = {
             "methods": methods,

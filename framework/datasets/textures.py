@@ -23,12 +23,14 @@ import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from posekit.datasets.sensors import table_standard_normal
 from posekit.errors import InputError
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
+
+cv2 = lazy_module("cv2")
 
 __all__ = [
     "TEXTURES",

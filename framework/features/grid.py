@@ -18,13 +18,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
-from scipy import sparse
 
 from posekit.errors import InputError
 from posekit.geometry.camera import pixel_rays
+from posekit.lazy import lazy_module
 from posekit.types import CameraIntrinsics
+
+cv2 = lazy_module("cv2")
+sparse = lazy_module("scipy.sparse")
 
 __all__ = [
     "CHANNELS",

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 from pydantic import BaseModel, Field, field_validator
 
@@ -35,9 +34,12 @@ from posekit.datasets.textures import sensor_rgb
 from posekit.errors import InputError
 from posekit.geometry.camera import optical_axis_to_ray
 from posekit.geometry.render import ModelRenderer
+from posekit.lazy import lazy_module
 from posekit.metrics.detection import box_iou
 from posekit.modelcache import TrainedModelCache
 from posekit.types import CameraIntrinsics, ObjectModel
+
+cv2 = lazy_module("cv2")
 
 __all__ = [
     "LinemodMatch",

@@ -22,10 +22,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from posekit.errors import InputError
+from posekit.lazy import lazy_module
+
+cv2 = lazy_module("cv2")
 
 __all__ = [
     "EdgeFeatures",

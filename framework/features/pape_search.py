@@ -31,9 +31,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
-from scipy import ndimage
 
 from posekit.features.pape import (
     EdgeFeatures,
@@ -47,7 +45,11 @@ from posekit.features.pape import (
 from posekit.features.pape_views import ViewSet
 from posekit.geometry.camera import depth_to_point_map, optical_axis_to_ray
 from posekit.geometry.normals import normals_from_point_map
+from posekit.lazy import lazy_module
 from posekit.types import CameraIntrinsics
+
+cv2 = lazy_module("cv2")
+ndimage = lazy_module("scipy.ndimage")
 
 __all__ = [
     "CUES",

@@ -24,7 +24,6 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 
-import cv2
 import numpy as np
 
 from posekit.datasets.shaded import shade_render, shot_lights
@@ -33,7 +32,10 @@ from posekit.datasets.textures import sensor_rgb
 from posekit.errors import InputError
 from posekit.features.pape import edge_features
 from posekit.geometry.render import ModelRenderer
+from posekit.lazy import lazy_module
 from posekit.types import CameraIntrinsics, ObjectModel
+
+cv2 = lazy_module("cv2")
 
 __all__ = ["ViewGrid", "ViewSet", "distinct_rests", "look_at_rotation", "planned_views", "render_views"]
 

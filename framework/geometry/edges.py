@@ -9,8 +9,11 @@ the model says where an edge should be and which way it faces, the image says wh
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
+
+from posekit.lazy import lazy_module
+
+cv2 = lazy_module("cv2")
 
 __all__ = ["edge_offsets"]
 

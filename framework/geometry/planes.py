@@ -21,10 +21,12 @@ import weakref
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import cv2
 import numpy as np
 
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
+
+cv2 = lazy_module("cv2")
 
 __all__ = [
     "HeightPlane",

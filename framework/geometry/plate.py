@@ -15,14 +15,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 
 from posekit.errors import InputError
 from posekit.geometry.edges import edge_offsets
 from posekit.geometry.keypoints import signed_area
 from posekit.geometry.planes import principal_plane
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
+
+cv2 = lazy_module("cv2")
 
 __all__ = [
     "EdgeFit",

@@ -17,12 +17,14 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
-import cv2
 import numpy as np
 
 from posekit.errors import InputError
 from posekit.geometry.camera import _intrinsics_key, _rays_cached, pixel_rays
+from posekit.lazy import lazy_module
 from posekit.types import CameraIntrinsics, ObjectModel, check_rigid
+
+cv2 = lazy_module("cv2")
 
 __all__ = [
     "ModelRenderer",

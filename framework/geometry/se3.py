@@ -11,9 +11,11 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from posekit.errors import InputError
+from posekit.lazy import lazy_module
+
+spatial = lazy_module("scipy.spatial")
 
 __all__ = [
     "as_generator",
@@ -160,7 +162,7 @@ def rotation_angle_deg(R_a: Any, R_b: Any) -> np.ndarray | float:
 
 
 def axis_angle_to_matrix(rotvec: Any) -> np.ndarray:
-    """Rotation matrices from rotation vectors (unit axis × angle in radians).
+    """spatial.transform.Rotation matrices from rotation vectors (unit axis × angle in radians).
 
     Args:
         rotvec: (..., 3).
@@ -170,12 +172,12 @@ def axis_angle_to_matrix(rotvec: Any) -> np.ndarray:
     """
     vec = _array("rotvec", rotvec, (3,))
     lead = vec.shape[:-1]
-    mats = Rotation.from_rotvec(vec.reshape(-1, 3)).as_matrix()
+    mats = spatial.transform.Rotation.from_rotvec(vec.reshape(-1, 3)).as_matrix()
     return mats.reshape(*lead, 3, 3)
 
 
 def matrix_to_axis_angle(R: Any) -> np.ndarray:
-    """Rotation vectors (axis × angle, angle in [0, π]) from rotation matrices.
+    """spatial.transform.Rotation vectors (axis × angle, angle in [0, π]) from rotation matrices.
 
     Args:
         R: (..., 3, 3); a slightly non-orthonormal input is projected to the nearest rotation.
@@ -185,7 +187,7 @@ def matrix_to_axis_angle(R: Any) -> np.ndarray:
     """
     rot = _array("R", R, (3, 3))
     lead = rot.shape[:-2]
-    vecs = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_rotvec()
+    vecs = spatial.transform.Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_rotvec()
     return vecs.reshape(*lead, 3)
 
 
@@ -220,7 +222,7 @@ def random_rotations(n: int, rng: int | np.random.Generator) -> np.ndarray:
         raise InputError(f"n: expected ≥ 0 rotations, got {n}")
     if n == 0:
         return np.zeros((0, 3, 3))
-    return Rotation.random(n, random_state=as_generator(rng)).as_matrix()
+    return spatial.transform.Rotation.random(n, random_state=as_generator(rng)).as_matrix()
 
 
 def look_at(eye: Any, target: Any, up: Any = (0.0, 0.0, 1.0)) -> np.ndarray:
@@ -276,7 +278,7 @@ def from_euler(angles_rad: Any, seq: str = "xyz") -> np.ndarray:
     ang = _array("angles_rad", angles_rad, (3,))
     lead = ang.shape[:-1]
     try:
-        rot = Rotation.from_euler(seq, ang.reshape(-1, 3))
+        rot = spatial.transform.Rotation.from_euler(seq, ang.reshape(-1, 3))
     except ValueError as err:
         raise InputError(f"seq: {err}") from None
     return rot.as_matrix().reshape(*lead, 3, 3)
@@ -336,7 +338,7 @@ def euler_xyz(R: Any) -> np.ndarray:
     """
     rot = _array("R", R, (3, 3))
     lead = rot.shape[:-2]
-    return Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_euler("xyz").reshape(*lead, 3)
+    return spatial.transform.Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_euler("xyz").reshape(*lead, 3)
 
 
 def euler_xyz_deg(R: Any) -> np.ndarray:

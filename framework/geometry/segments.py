@@ -16,12 +16,14 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
-from scipy import ndimage
 
 from posekit.geometry.normals import normals_from_point_map
 from posekit.geometry.planes import PlaneSupport, depth_edges, find_support_planes, on_support
+from posekit.lazy import lazy_module
+
+cv2 = lazy_module("cv2")
+ndimage = lazy_module("scipy.ndimage")
 
 __all__ = [
     "SegmentSettings",

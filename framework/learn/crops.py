@@ -14,12 +14,14 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import cv2
 import numpy as np
 
 from posekit.errors import InputError
 from posekit.geometry.keypoints import relabel_by_winding
+from posekit.lazy import lazy_module
 from posekit.metrics.detection import box_iou
+
+cv2 = lazy_module("cv2")
 
 __all__ = [
     "box_to_crop", "crop_affine", "crop_fill_mid", "crop_image", "crop_side_px", "from_crop", "refine_keypoints",

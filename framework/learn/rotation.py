@@ -14,13 +14,15 @@ import os
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from posekit.errors import ConfigError
 from posekit.geometry.camera import optical_axis_to_ray
 from posekit.geometry.se3 import project_to_rotation
+from posekit.lazy import lazy_module
 from posekit.learn.runtime import MODEL_JSON, ModelInfo, create_session, resolve_model
+
+cv2 = lazy_module("cv2")
 
 __all__ = ["RotationSession", "box_crop", "camera_rotation", "ray_rotation"]
 

@@ -25,11 +25,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from posekit.errors import ConfigError, InputError
 from posekit.geometry.keypoints import KeypointMirror
+from posekit.lazy import lazy_module
+
+cv2 = lazy_module("cv2")
 
 __all__ = [
     "MODEL_JSON",

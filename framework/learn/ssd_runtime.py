@@ -25,10 +25,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from posekit.errors import ConfigError, InputError
+from posekit.lazy import lazy_module
 from posekit.learn.runtime import (
     PAD_VALUE,
     Decoded,
@@ -38,6 +38,8 @@ from posekit.learn.runtime import (
     resolve_model,
     to_blob,
 )
+
+cv2 = lazy_module("cv2")
 
 __all__ = [
     "SSD_LAYOUT",

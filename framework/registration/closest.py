@@ -14,7 +14,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+from posekit.lazy import lazy_module
+
+spatial = lazy_module("scipy.spatial")
 
 __all__ = ["ClosestSampleGrid", "nearest_facing"]
 
@@ -43,7 +46,7 @@ class ClosestSampleGrid:
         self.cell_m = cell
         self.shape = tuple(int(np.ceil(e / cell)) + 1 for e in extent)
         centres = self.origin + cell * np.stack(np.meshgrid(*(np.arange(n) for n in self.shape), indexing="ij"), -1)
-        tree = cKDTree(points)
+        tree = spatial.cKDTree(points)
         near, _ = tree.query(centres.reshape(-1, 3), k=1, distance_upper_bound=reach_m + cell)
         table = np.full((len(near), self.k), -1, dtype=np.int16 if len(points) < 2**15 else np.int32)
         useful = np.isfinite(near)  # cells farther than the reach from every sample pair with nothing

@@ -12,12 +12,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from posekit.errors import InputError
 from posekit.geometry import camera as _camera
 from posekit.geometry.camera import pixel_rays, project
+from posekit.lazy import lazy_module
 from posekit.types import CameraIntrinsics, ObjectModel
+
+ndimage = lazy_module("scipy.ndimage")
 
 __all__ = [
     "ScenePyramid",

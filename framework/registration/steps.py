@@ -9,9 +9,11 @@ McKay 1992).
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from posekit.lazy import lazy_module
 from posekit.registration.association import Association
+
+spatial = lazy_module("scipy.spatial")
 
 __all__ = [
     "JacobianBuffers",
@@ -164,7 +166,7 @@ def rodrigues(omega: np.ndarray) -> np.ndarray:
     """(A, 3, 3) rotations exp([ω]×) of (A, 3) rotation vectors (scipy's exact map, one call)."""
     if len(omega) == 0:
         return np.zeros((0, 3, 3))
-    return Rotation.from_rotvec(omega).as_matrix().reshape(-1, 3, 3)
+    return spatial.transform.Rotation.from_rotvec(omega).as_matrix().reshape(-1, 3, 3)
 
 
 def apply_increment(

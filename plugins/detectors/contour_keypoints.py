@@ -14,15 +14,17 @@ from __future__ import annotations
 import itertools
 from typing import Any
 
-import cv2
 import numpy as np
 from pydantic import Field
 
 from posekit.geometry.camera import pixel_rays
 from posekit.geometry.planes import fit_planes_ransac
 from posekit.geometry.plate import PlateTemplate, PlateTemplates, apply_homographies, homography_jacobian
+from posekit.lazy import lazy_module
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame
+
+cv2 = lazy_module("cv2")
 
 __all__ = ["ContourKeypointDetector"]
 

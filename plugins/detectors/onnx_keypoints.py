@@ -20,12 +20,12 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 from pydantic import Field, field_validator
 
 from posekit.errors import ConfigError, InputError
 from posekit.geometry.plate import PlateTemplates, fit_keypoints_to_edges
+from posekit.lazy import lazy_module
 from posekit.learn.crops import refine_keypoints
 from posekit.learn.runtime import (
     ModelInfo,
@@ -40,6 +40,8 @@ from posekit.learn.runtime import (
 from posekit.stages import Detector, Models, StageParams
 from posekit.testing.toy_models import LazyParams
 from posekit.types import Detection, Frame
+
+cv2 = lazy_module("cv2")
 
 __all__ = ["OnnxKeypointDetector", "letterbox"]
 

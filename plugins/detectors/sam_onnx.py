@@ -24,14 +24,16 @@ import functools
 import os
 from typing import Any
 
-import cv2
 import numpy as np
 from pydantic import Field
 
 from posekit.errors import ConfigError
+from posekit.lazy import lazy_module
 from posekit.stages import Detector, Models, StageParams
 from posekit.testing.toy_models import LazyParams
 from posekit.types import Detection, Frame
+
+cv2 = lazy_module("cv2")
 
 __all__ = ["SamOnnxDetector", "sam_box_prompt", "sam_preprocess"]
 

@@ -20,15 +20,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 from pydantic import Field
 
 from posekit.errors import ConfigError, InputError
 from posekit.geometry.keypoints import CAM_FROM_LOOKING_DOWN
 from posekit.geometry.planes import fit_inverse_depth_plane, planar_frame
+from posekit.lazy import lazy_module
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import CameraIntrinsics, Detection, Frame, ObjectModel
+
+cv2 = lazy_module("cv2")
 
 __all__ = [
     "Template",

@@ -17,15 +17,17 @@ import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-import cv2
 import numpy as np
 from pydantic import Field
 
 from posekit.geometry.camera import pixel_rays
 from posekit.geometry.keypoints import CAM_FROM_LOOKING_DOWN
 from posekit.geometry.planes import HeightPlane, PlanarFrame, fit_height_plane, planar_frame
+from posekit.lazy import lazy_module
 from posekit.stages import Estimator, Models, StageParams
 from posekit.types import CameraIntrinsics, Detection, Frame, ObjectModel, PoseDiagnostics, PoseHypothesis
+
+cv2 = lazy_module("cv2")
 
 __all__ = [
     "AnalyticInclinationEstimator",

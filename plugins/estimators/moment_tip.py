@@ -43,7 +43,6 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 from pydantic import Field, model_validator
 
@@ -51,8 +50,11 @@ from posekit.errors import InputError
 from posekit.geometry.frames import gravity_in_camera
 from posekit.geometry.moments import MomentEllipse, moment_ellipse, nearest_point_index
 from posekit.geometry.tips import model_tip_axis, pixel_rays_at, pose_from_tip
+from posekit.lazy import lazy_module
 from posekit.stages import Estimator, Models, StageParams
 from posekit.types import Detection, Frame, ObjectModel, PoseDiagnostics, PoseHypothesis
+
+cv2 = lazy_module("cv2")
 
 __all__ = ["MomentTipEstimator", "MomentTipParams", "TipFinding", "find_tip"]
 

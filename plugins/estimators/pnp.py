@@ -13,35 +13,35 @@ from __future__ import annotations
 import itertools
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 from pydantic import Field
 
 from posekit.errors import InputError
 from posekit.geometry.planes import planarity_rms_m, principal_plane
+from posekit.lazy import lazy_module
 from posekit.stages import Estimator, Models, StageParams
 from posekit.types import Detection, Frame, ObjectModel, PoseDiagnostics, PoseHypothesis
 
+cv2 = lazy_module("cv2")
+
 __all__ = [
     "MIN_POINTS",
-    "SOLVER_FLAGS",
     "PnPEstimator",
     "check_pnp_inputs",
     "plausible_pose",
     "reprojection_errors_px",
     "solve_pnp",
+    "solver_flag",
 ]
 
 Solver = Literal["epnp", "ippe", "iterative", "ap3p", "sqpnp"]
 
-#: OpenCV flag of each solver.
-SOLVER_FLAGS: dict[str, int] = {
-    "epnp": cv2.SOLVEPNP_EPNP,
-    "ippe": cv2.SOLVEPNP_IPPE,
-    "iterative": cv2.SOLVEPNP_ITERATIVE,
-    "ap3p": cv2.SOLVEPNP_AP3P,
-    "sqpnp": cv2.SOLVEPNP_SQPNP,
-}
+
+def solver_flag(solver: str) -> int:
+    """OpenCV's ``cv2.SOLVEPNP_*`` flag of a :data:`Solver` name."""
+    return int(getattr(cv2, f"SOLVEPNP_{solver.upper()}"))
+
+
 #: Fewest keypoints each solver accepts (OpenCV's limits; SQPnP takes 3 but is then ambiguous).
 MIN_POINTS: dict[str, int] = {"epnp": 4, "ippe": 4, "iterative": 4, "ap3p": 3, "sqpnp": 4}
 _RANSAC_MIN_POINTS = 4  # cv2.solvePnPRansac needs at least 4 correspondences
@@ -93,7 +93,7 @@ def _generic(solver: str, object_points: np.ndarray, image_points: np.ndarray, K
         if solver == "ap3p" and len(obj) == 3:  # solvePnPGeneric wants 4 points for AP3P
             count, rvecs, tvecs = cv2.solveP3P(obj, img, K, None, flags=cv2.SOLVEPNP_AP3P)
         else:
-            count, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, None, flags=SOLVER_FLAGS[solver])
+            count, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, K, None, flags=solver_flag(solver))
     except cv2.error:  # degenerate input (e.g. collinear points): no solution
         return np.zeros((0, 3, 3)), np.zeros((0, 3))
     if not count:
@@ -109,7 +109,7 @@ def solve_pnp(
     """Pose from correspondences with one solver; the lowest-RMSE solution when it returns several.
 
     Args:
-        solver: a key of :data:`SOLVER_FLAGS`.
+        solver: a :data:`Solver` name.
         object_points: (N, 3) metres, object frame; N ≥ :data:`MIN_POINTS` of the solver.
         image_points: (N, 2) undistorted px.
         K: (3, 3) camera matrix.
@@ -250,7 +250,7 @@ class PnPEstimator(Estimator):
                     iterationsCount=p.ransac_iterations,
                     reprojectionError=p.reprojection_threshold_px,
                     confidence=p.ransac_confidence,
-                    flags=SOLVER_FLAGS[p.solver],
+                    flags=solver_flag(p.solver),
                 )
             except cv2.error:
                 return None

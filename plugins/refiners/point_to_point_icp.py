@@ -23,8 +23,8 @@ from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
-from scipy.spatial import cKDTree
 
+from posekit.lazy import lazy_module
 from posekit.registration import (
     ClosestSampleGrid,
     ModelSampleCache,
@@ -41,6 +41,8 @@ from posekit.registration import (
 )
 from posekit.stages import Models, Refiner, StageParams
 from posekit.types import Frame, PoseHypothesis
+
+spatial = lazy_module("scipy.spatial")
 
 __all__ = ["PointToPointICP", "PointToPointParams"]
 
@@ -111,7 +113,7 @@ class PointToPointICP(Refiner):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         p: PointToPointParams = self.params  # type: ignore[assignment]
         from_model = p.pairing == "model_to_scene"
-        tree = cKDTree(scene) if from_model else None
+        tree = spatial.cKDTree(scene) if from_model else None
         lookup = None if from_model else self._lookup(pts)
         b = len(poses)
         poses = poses.copy()
@@ -157,7 +159,7 @@ class PointToPointICP(Refiner):
             if p.lookup_cell_m > 0:
                 lookup = ClosestSampleGrid(pts, p.lookup_cell_m, p.max_correspondence_m, _CANDIDATES).candidates
             else:
-                tree, k = cKDTree(pts), _CANDIDATES if p.cull_back_faces else 1
+                tree, k = spatial.cKDTree(pts), _CANDIDATES if p.cull_back_faces else 1
 
                 def lookup(local: np.ndarray) -> np.ndarray:
                     _, idx = tree.query(local, k=k, distance_upper_bound=p.max_correspondence_m)
@@ -206,7 +208,7 @@ def closest_model_points(
 
 
 def closest_pairs(
-    tree: cKDTree,
+    tree: spatial.cKDTree,
     pts: np.ndarray,
     nrm: np.ndarray,
     rot: np.ndarray,

@@ -7,13 +7,15 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from posekit.datasets.bop.layout import _MM, TARGETS_FILE, _invert_rigid, depth_from_uint16
 from posekit.datasets.models import _numbers, _read_json, load_models
 from posekit.errors import DatasetError, InputError
+from posekit.lazy import lazy_module
 from posekit.types import CameraIntrinsics, Frame, FrameId, GroundTruthInstance, ObjectModel, check_rigid
+
+cv2 = lazy_module("cv2")
 
 _RGB_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 from collections import deque
 from collections.abc import Iterable, Mapping
@@ -9,26 +10,27 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from posekit.datasets.bop.layout import _MM, TARGETS_FILE, _floats, _invert_rigid, depth_to_uint16
 from posekit.datasets.models import _read_json, format_bop_json
 from posekit.errors import DatasetError, InputError
+from posekit.lazy import lazy_module
 from posekit.types import Frame, GroundTruthInstance, check_rigid
 
-# PNG settings, fixed so that the same image gives the same bytes: zlib level 1 and one fixed row
-# filter per kind ("up" + run lengths for colour, none for depth, run lengths for masks)
-_PNG_RGB = [
-    cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP,
-    cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
-]  # fmt: skip
+cv2 = lazy_module("cv2")
 
-_PNG_DEPTH = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
-_PNG_MASK = [
-    cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE,
-    cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
-]  # fmt: skip
+
+@functools.cache
+def _png_params(kind: str) -> list[int]:
+    """cv2.imwrite flags fixed so that the same image gives the same bytes: zlib level 1 and one row
+    filter per kind ("up" + run lengths for ``rgb``, none for ``depth``, run lengths for ``mask``)."""
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER]
+    params.append(cv2.IMWRITE_PNG_FILTER_UP if kind == "rgb" else cv2.IMWRITE_PNG_FILTER_NONE)
+    if kind != "depth":
+        params += [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+    return params
+
 
 _JPG_QUALITY = 95
 
@@ -104,10 +106,10 @@ class BopWriter:
         jobs: list[tuple[Path, np.ndarray, list[int]]] = []
         if frame.rgb is not None:
             bgr = cv2.cvtColor(np.ascontiguousarray(frame.rgb), cv2.COLOR_RGB2BGR)
-            params = _PNG_RGB if rgb_format == "png" else [cv2.IMWRITE_JPEG_QUALITY, _JPG_QUALITY]
+            params = _png_params("rgb") if rgb_format == "png" else [cv2.IMWRITE_JPEG_QUALITY, _JPG_QUALITY]
             jobs.append((folder / "rgb" / f"{stem}.{rgb_format}", bgr, params))
         if depth_raw is not None:
-            jobs.append((folder / "depth" / f"{stem}.png", depth_raw, _PNG_DEPTH))
+            jobs.append((folder / "depth" / f"{stem}.png", depth_raw, _png_params("depth")))
 
         entry: dict[str, Any] = {"cam_K": _floats(frame.intrinsics.K), "depth_scale": float(depth_scale)}
         if frame.base_from_cam is not None:
@@ -129,7 +131,7 @@ class BopWriter:
             infos.append(self._gt_info_entry(inst, measured))
             if inst.mask_visib is not None:
                 mask = np.multiply(inst.mask_visib, np.uint8(255), dtype=np.uint8)
-                jobs.append((folder / "mask_visib" / f"{stem}_{idx:06d}.png", mask, _PNG_MASK))
+                jobs.append((folder / "mask_visib" / f"{stem}_{idx:06d}.png", mask, _png_params("mask")))
         self._submit(jobs)
         self._gt.setdefault(scene_id, {})[im_id] = gts
         self._gt_info.setdefault(scene_id, {})[im_id] = infos

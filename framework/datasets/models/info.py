@@ -16,11 +16,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import trimesh
 
 from posekit.datasets.models.bop_json import _number, _numbers, _read_json, format_bop_json
 from posekit.errors import DatasetError, InputError
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel, check_rigid
+
+trimesh = lazy_module("trimesh")
 
 MODELS_INFO = "models_info.json"
 #: The ``format`` value of a grasp-point side file (:func:`read_grasp_file`).

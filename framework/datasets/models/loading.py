@@ -10,12 +10,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-import trimesh
 
 from posekit.datasets.models.bop_json import _read_json, _sort_key
 from posekit.datasets.models.info import MODELS_INFO, _apply_info
 from posekit.errors import DatasetError, InputError
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel, mesh_diameter
+
+trimesh = lazy_module("trimesh")
 
 Units = Literal["auto", "m", "mm", "cm"]
 

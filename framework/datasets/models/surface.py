@@ -5,10 +5,12 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-import trimesh
 
 from posekit.errors import InputError
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
+
+trimesh = lazy_module("trimesh")
 
 
 class MeshWarning(UserWarning):

@@ -7,12 +7,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize, minimize_scalar
-from scipy.spatial.transform import Rotation
 
 from posekit.datasets.models.surface import _face_areas, _triangles, sample_points, surface_centroid
 from posekit.errors import InputError
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
+
+spatial = lazy_module("scipy.spatial")
+optimize = lazy_module("scipy.optimize")
 
 
 def _surface_moments(model: ObjectModel) -> tuple[np.ndarray, np.ndarray]:
@@ -34,7 +36,7 @@ def _canonical_axis(axis: np.ndarray) -> np.ndarray:
 
 def _rotation_about(axis: np.ndarray, angle: float, centre: np.ndarray) -> np.ndarray:
     """(4, 4) rotation by ``angle`` about the line through ``centre`` along ``axis``."""
-    rot = Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).as_matrix()
+    rot = spatial.transform.Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).as_matrix()
     out = np.eye(4)
     out[:3, :3] = rot
     out[:3, 3] = centre - rot @ centre
@@ -104,7 +106,7 @@ class _SymmetryTest:
         def cost(st: np.ndarray) -> float:
             return self.mean_sq(_rotation_about(direction(st), angle, centre))
 
-        res = minimize(
+        res = optimize.minimize(
             cost,
             np.zeros(2),
             method="Nelder-Mead",
@@ -262,7 +264,7 @@ class _AxisSearch:
             if errs[i] > 3 * tol:
                 continue
             # the max distance is flat near its optimum: refine on the mean squared distance
-            res = minimize_scalar(
+            res = optimize.minimize_scalar(
                 lambda t: test.mean_sq(_rotation_about(direction(t), math.pi, centre)),
                 bounds=(thetas[i] - step, thetas[i] + step),
                 method="bounded",

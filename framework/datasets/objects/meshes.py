@@ -8,12 +8,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import trimesh
-from matplotlib.path import Path as PolygonPath
-from scipy.spatial import Delaunay
 
 from posekit.errors import InputError
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
+
+trimesh = lazy_module("trimesh")
+spatial = lazy_module("scipy.spatial")
 
 Color = tuple[float, float, float]
 
@@ -108,7 +109,7 @@ def triangulate_polygon(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Triangulate a polygon with holes (no shapely needed).
 
-    The rings are resampled densely, triangulated by Delaunay and the triangles outside the
+    The rings are resampled densely, triangulated by spatial.Delaunay and the triangles outside the
     polygon or inside a hole are dropped. The result is checked: its area must equal the polygon's.
 
     Args:
@@ -119,10 +120,12 @@ def triangulate_polygon(
     Returns:
         vertices (V, 2) and counter-clockwise faces (F, 3).
     """
+    from matplotlib.path import Path as PolygonPath  # 0.15 s of import, only for the mesh builders
+
     rings = [_resample_ring(np.asarray(outer, dtype=np.float64), max_edge)]
     rings += [_resample_ring(np.asarray(h, dtype=np.float64), max_edge) for h in holes]
     pts = np.concatenate(rings)
-    simplices = Delaunay(pts).simplices
+    simplices = spatial.Delaunay(pts).simplices
     centroids = pts[simplices].mean(axis=1)
     inside = PolygonPath(rings[0]).contains_points(centroids)
     for hole in rings[1:]:

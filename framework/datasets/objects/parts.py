@@ -6,7 +6,6 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-import trimesh
 
 from posekit.datasets.objects.meshes import (
     _DARK_STEEL,
@@ -23,7 +22,10 @@ from posekit.datasets.objects.meshes import (
     _transform,
     rotation_symmetries,
 )
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
+
+trimesh = lazy_module("trimesh")
 
 
 def _rounded_rect(width: float, depth: float, radius: float, n: int = 8) -> np.ndarray:

@@ -7,11 +7,13 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-import trimesh
 
 from posekit.datasets.objects.meshes import Color, _assemble, _material, _part, _revolve, _tube
 from posekit.geometry.rim import rim_of_mesh
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
+
+trimesh = lazy_module("trimesh")
 
 
 def _plate_profile(radius: float, height: float, thickness: float = 0.004) -> np.ndarray:

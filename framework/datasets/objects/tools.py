@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import trimesh
 
 from posekit.datasets.objects.meshes import (
     _BLACK,
@@ -21,7 +20,10 @@ from posekit.datasets.objects.meshes import (
     _transform,
     rotation_symmetries,
 )
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
+
+trimesh = lazy_module("trimesh")
 
 
 def _handle_point(name: str, position: list[float], normal: list[float], width_m: float) -> dict[str, object]:

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-import cv2
 import numpy as np
 
 from posekit.datasets.sensors.sampling import fast_rounded_normal
+from posekit.lazy import lazy_module
 from posekit.types import CameraIntrinsics
+
+cv2 = lazy_module("cv2")
 
 
 def _ramp(x: np.ndarray, start: float, full: float) -> np.ndarray:
@@ -30,7 +32,7 @@ def _ramp_support(x: np.ndarray, start: float, full: float) -> tuple[np.ndarray,
     return idx, _ramp(x[idx], start, full)
 
 
-_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+_CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], dtype=np.uint8)  # cv2.MORPH_CROSS, 3 × 3
 _SQUARE = np.ones((3, 3), dtype=np.uint8)
 
 

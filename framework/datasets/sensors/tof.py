@@ -4,13 +4,15 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-import cv2
 import numpy as np
 from pydantic import Field
 
 from posekit.datasets.sensors.base import SensorModel
 from posekit.datasets.sensors.images import _SQUARE, _ramp_support, _weighted_channels
 from posekit.datasets.sensors.sampling import fast_standard_normal
+from posekit.lazy import lazy_module
+
+cv2 = lazy_module("cv2")
 
 
 class TimeOfFlight(SensorModel):

@@ -5,14 +5,16 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import trimesh
 
 from posekit.datasets.synth.camera import _look_at
 from posekit.datasets.synth.composer import _add_clutter, _annotated_first, _box_surface, _lights, _mesh_model, _quad
 from posekit.datasets.synth.resting import _circles_overlap, footprint_circles
 from posekit.datasets.synth.scene import FrameSetup, Placement, Scenario, SceneContext, SceneLayout, Support
 from posekit.geometry import se3
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
+
+trimesh = lazy_module("trimesh")
 
 #: Paper 002, Table 2: desired plate poses relative to the robot tool frame {T}:
 #: name → (px, py, pz) m and (rx, ry, rz) degrees (roll, pitch, yaw).

@@ -11,7 +11,6 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-import trimesh
 
 from posekit.datasets.models import sample_points
 from posekit.datasets.synth.camera import _orbit_camera
@@ -19,7 +18,10 @@ from posekit.datasets.synth.resting import _circles_overlap, choose_resting_pose
 from posekit.datasets.synth.scene import FrameSetup, Placement, PoseWeights, SceneContext, SceneLayout, Support, Surface
 from posekit.datasets.textures import Light
 from posekit.geometry import se3
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
+
+trimesh = lazy_module("trimesh")
 
 
 def _box_mesh(size: Sequence[float], centre: Sequence[float], yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import weakref
 from typing import Any
 
-import cv2
 import numpy as np
 
 from posekit.datasets.synth.background import _Background
@@ -13,7 +12,10 @@ from posekit.datasets.synth.camera import _ray_tables, _RayTables
 from posekit.datasets.synth.scene import Placement
 from posekit.datasets.synth.state import _Maps
 from posekit.datasets.textures import apply_residue, corner_normals, vertex_rgb
+from posekit.lazy import lazy_module
 from posekit.types import CameraIntrinsics, ObjectModel
+
+cv2 = lazy_module("cv2")
 
 _FLAT_SHADED: weakref.WeakKeyDictionary[ObjectModel, bool] = weakref.WeakKeyDictionary()
 _UNIFORM_RGB: weakref.WeakKeyDictionary[ObjectModel, np.ndarray | None] = weakref.WeakKeyDictionary()

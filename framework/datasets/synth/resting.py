@@ -12,12 +12,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-import trimesh
-from matplotlib.path import Path as PolygonPath
 
 from posekit.datasets.models import surface_centroid
 from posekit.geometry import se3
+from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
+
+trimesh = lazy_module("trimesh")
 
 
 @dataclass(frozen=True)
@@ -185,6 +186,8 @@ def footprint_circles(points_xy: np.ndarray, *, max_circles: int = 8) -> np.ndar
         (k, 3) circles ``(x, y, radius)`` in the points' frame, metres; every point of the hull
         lies in one of them.
     """
+    from matplotlib.path import Path as PolygonPath  # 0.15 s of import, only for the mesh builders
+
     pts = np.asarray(points_xy, dtype=np.float64)
     ring = _hull_xy(pts)
     mean = ring.mean(axis=0)

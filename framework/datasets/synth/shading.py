@@ -5,14 +5,16 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import cv2
 import numpy as np
 
 from posekit.datasets.synth.camera import _ray_tables
 from posekit.datasets.synth.scene import Placement
 from posekit.datasets.synth.state import _SKY, _Maps, _SceneState
 from posekit.datasets.textures import Light, blinn_phong
+from posekit.lazy import lazy_module
 from posekit.types import CameraIntrinsics
+
+cv2 = lazy_module("cv2")
 
 
 def _world_scene(vertices: np.ndarray, faces: np.ndarray, places: Sequence[Placement]) -> Any:
