@@ -29,6 +29,8 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from posekit.errors import InputError
+from posekit.metrics.minmax import extreme_points, min_over_symmetries
+from posekit.metrics.model_cache import cached_for_points
 
 if TYPE_CHECKING:
     from posekit.types import CameraIntrinsics, ObjectModel
@@ -58,9 +60,6 @@ __all__ = [
 BOP19_VSD_TAUS: tuple[float, ...] = tuple(float(x) for x in np.arange(0.05, 0.51, 0.05))
 
 Scalar = float | np.ndarray
-
-# Upper bound of float64 elements in one intermediate (B, S_chunk, N, 3) block.
-_CHUNK_ELEMS = 3_000_000
 
 
 # --------------------------------------------------------------------------------------------
@@ -155,10 +154,6 @@ def _project(K: np.ndarray, pts_cam: np.ndarray) -> np.ndarray:
     return proj[..., :2] / proj[..., 2:3]
 
 
-def _chunk(n_batch: int, n_points: int) -> int:
-    return max(1, _CHUNK_ELEMS // max(1, 3 * n_batch * n_points))
-
-
 # --------------------------------------------------------------------------------------------
 # Model-based errors
 # --------------------------------------------------------------------------------------------
@@ -205,7 +200,7 @@ def adi(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, points: Any) -> Scalar:
     pts_gt = pts @ R_g.T + t_g  # (N, 3) camera frame
     # Into each estimate's object frame: R_eᵀ (x - t_e); as row vectors (x - t_e) @ R_e.
     queries = np.matmul(pts_gt[None] - t_e[:, None, :], R_e)
-    dists, _ = cKDTree(pts).query(queries, k=1)
+    dists, _ = cached_for_points("kdtree", pts, cKDTree).query(queries, k=1)
     return _finish(np.asarray(dists).mean(axis=-1), shape)
 
 
@@ -216,10 +211,10 @@ add_s = adi
 def mssd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, points: Any, syms: Any = None) -> Scalar:
     """MSSD: maximum symmetry-aware surface distance (BOP 2019).
 
-    ``min_S max_n |R_e p_n + t_e - (R_g (R_S p_n + t_S) + t_g)|``. The symmetry is chosen with
-    matrix products over all (estimate, point, symmetry) triples, and the distance for it is then
-    computed directly, so the result is exact (0 for a pose that is a symmetry of the GT) up to a
-    possible ~1e-9 m when two symmetries are within rounding of each other.
+    ``min_S max_n |R_e p_n + t_e - (R_g (R_S p_n + t_S) + t_g)|``, with distances computed
+    directly (0 for a pose that is a symmetry of the GT). The search over S skips the symmetries
+    that a bound on the model's extreme points rules out (:mod:`posekit.metrics.minmax`); the
+    result is the exhaustive one.
 
     Args:
         R_est: (..., 3, 3); t_est: (..., 3) metres.
@@ -236,60 +231,19 @@ def mssd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, points: Any, syms: Any = 
     S = _syms(syms)
     # Compare in the GT object frame (distances are preserved): q = R_gᵀ (R_e p + t_e - t_g).
     q = (_transform(R_e, t_e, pts) - t_g) @ R_g  # (B, N, 3)
-    s_best = _best_symmetry(q, pts, S)
-    # Exact distances for the chosen symmetry of each estimate.
-    R_s, t_s = S[s_best, :3, :3], S[s_best, :3, 3]
-    diff = q - _transform(R_s, t_s, pts)
-    return _finish(np.sqrt(np.einsum("bnk,bnk->bn", diff, diff).max(axis=-1)), shape)
 
+    def sym_points(s_idx: np.ndarray, p_idx: np.ndarray | None) -> np.ndarray:
+        return _transform(S[s_idx, :3, :3], S[s_idx, :3, 3], pts if p_idx is None else pts[p_idx])
 
-def _best_symmetry(q: np.ndarray, pts: np.ndarray, S: np.ndarray) -> np.ndarray:
-    """Index of the symmetry minimising ``max_n |q_bn - (R_s p_n + t_s)|`` for each b.
-
-    Expands ``|q - R p - t|² = |q|² + |p|² + |t|² - 2 q·t - 2 vec(q pᵀ)·vec(R) + 2 p·(Rᵀ t)`` so
-    that the (B, N, S) squared distances come from matrix products. Cancellation makes them exact
-    only to ~1e-16 |q|², enough to choose the symmetry; the caller recomputes the distance exactly.
-
-    Args:
-        q: (B, N, 3) estimated points in the GT object frame.
-        pts: (N, 3) model points.
-        S: (S, 4, 4) symmetries.
-
-    Returns:
-        (B,) int indices into S.
-    """
-    n_b, n_p = q.shape[:2]
-    if len(S) == 1:
-        return np.zeros(n_b, dtype=np.int64)
-    R_flat = S[:, :3, :3].reshape(len(S), 9)
-    t_s = S[:, :3, 3]
-    Rt_t = np.einsum("sij,si->sj", S[:, :3, :3], t_s)  # R_sᵀ t_s
-    const = np.einsum("bni,bni->bn", q, q)[:, :, None] + np.einsum("ni,ni->n", pts, pts)[None, :, None]  # (B, N, 1)
-    outer = (q[:, :, :, None] * pts[None, :, None, :]).reshape(n_b, n_p, 9)
-    best = np.full(n_b, np.inf)
-    arg = np.zeros(n_b, dtype=np.int64)
-    step = max(1, _CHUNK_ELEMS // max(1, n_b * n_p))
-    for lo in range(0, len(S), step):
-        sl = slice(lo, lo + step)
-        d2 = (
-            const
-            + np.einsum("si,si->s", t_s[sl], t_s[sl])
-            - 2.0 * (q @ t_s[sl].T)
-            - 2.0 * (outer @ R_flat[sl].T)
-            + 2.0 * (pts @ Rt_t[sl].T)[None]
-        )  # (B, N, s)
-        worst = d2.max(axis=1)  # (B, s)
-        cand = worst.min(axis=1)
-        better = cand < best
-        arg = np.where(better, worst.argmin(axis=1) + lo, arg)
-        best = np.where(better, cand, best)
-    return arg
+    best = min_over_symmetries(q, sym_points, len(S), extreme_points(pts))
+    return _finish(np.sqrt(best), shape)
 
 
 def mspd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, points: Any, K: Any, syms: Any = None) -> Scalar:
     """MSPD: maximum symmetry-aware projection distance in pixels (BOP 2019).
 
-    ``min_S max_n |π(K, R_e p_n + t_e) - π(K, R_g (R_S p_n + t_S) + t_g)|``. The BOP19 score scales
+    ``min_S max_n |π(K, R_e p_n + t_e) - π(K, R_g (R_S p_n + t_S) + t_g)|``, searched over S as
+    :func:`mssd` (pruned, exact). The BOP19 score scales
     this by ``640 / image width`` before thresholding (done in :mod:`posekit.metrics.recall`, not
     here).
 
@@ -309,16 +263,14 @@ def mspd(R_est: Any, t_est: Any, R_gt: Any, t_gt: Any, points: Any, K: Any, syms
     Km = _camera_matrix(K)
     S = _syms(syms)
     proj_est = _project(Km, _transform(R_e, t_e, pts))  # (B, N, 2)
-    best = np.full(len(R_e), np.inf)
-    step = _chunk(len(R_e), len(pts))
-    for lo in range(0, len(S), step):
-        s = S[lo : lo + step]
+
+    def gt_projections(s_idx: np.ndarray, p_idx: np.ndarray | None) -> np.ndarray:
+        s = S[s_idx]
         R_gs = R_g[None] @ s[:, :3, :3]
         t_gs = s[:, :3, 3] @ R_g.T + t_g
-        proj_gt = _project(Km, _transform(R_gs, t_gs, pts))  # (s, N, 2)
-        diff = proj_est[:, None] - proj_gt[None]  # (B, s, N, 2)
-        worst = np.einsum("bsnk,bsnk->bsn", diff, diff).max(axis=-1)  # squared, (B, s)
-        best = np.minimum(best, worst.min(axis=1))
+        return _project(Km, _transform(R_gs, t_gs, pts if p_idx is None else pts[p_idx]))  # (s, n, 2)
+
+    best = min_over_symmetries(proj_est, gt_projections, len(S), extreme_points(pts))
     return _finish(np.sqrt(best), shape)
 
 
@@ -557,15 +509,20 @@ def depth_to_distance(depth: Any, K: Any) -> np.ndarray:
     return d * scale
 
 
-def _clean_depth(name: str, depth: Any) -> np.ndarray:
+def _checked_depth(name: str, depth: Any) -> np.ndarray:
+    """``depth`` as an array after checking it is a numeric (…, H, W) map with no negative value."""
     d = np.asarray(depth)
     if d.dtype.kind not in "fiu" or d.ndim < 2:
         raise InputError(f"{name}: expected a numeric (H, W) depth map, got {d.dtype} {d.shape}")
-    d = np.asarray(d, dtype=np.float64)
-    d = np.where(np.isfinite(d), d, 0.0)
     if np.any(d < 0):
-        raise InputError(f"{name}: negative depth {float(d.min())} m; use 0 for missing")
+        raise InputError(f"{name}: negative depth {float(np.nanmin(d))} m; use 0 for missing")
     return d
+
+
+def _finite_float(depth: np.ndarray) -> np.ndarray:
+    """float64 copy with NaN and inf as 0 (missing)."""
+    d = np.asarray(depth, dtype=np.float64)
+    return np.where(np.isfinite(d), d, 0.0)
 
 
 def _visib_mask(d_test: np.ndarray, d_model: np.ndarray, delta: float) -> np.ndarray:
@@ -608,17 +565,38 @@ def vsd(
     Returns:
         (T,) errors in [0, 1] for each τ, or (B, T) for a batch of estimates.
     """
-    d_est = _clean_depth("depth_est", depth_est)
-    d_gt = _clean_depth("depth_gt", depth_gt)
-    d_test = _clean_depth("depth_test", depth_test)
+    d_est = _checked_depth("depth_est", depth_est)
+    d_gt = _checked_depth("depth_gt", depth_gt)
+    d_test = _checked_depth("depth_test", depth_test)
     tau_arr = _check_vsd_args(d_est, d_gt, d_test, diameter, taus, cost_type)
     batched = d_est.ndim == 3
     if not batched:
         d_est = d_est[None]
-    if K is not None:
-        d_est, d_gt, d_test = (depth_to_distance(d, K) for d in (d_est, d_gt, d_test))
+    d_est, d_gt, d_test, origin = _crop_to_models(d_est, d_gt, d_test)
+    d_est, d_gt, d_test = _finite_float(d_est), _finite_float(d_gt), _finite_float(d_test)
+    if K is not None:  # the crop's pixel (0, 0) is the image's origin (u0, v0)
+        K_crop = _camera_matrix(K).copy()
+        K_crop[:2, 2] -= origin
+        d_est, d_gt, d_test = (depth_to_distance(d, K_crop) for d in (d_est, d_gt, d_test))
     errors = _vsd_errors(d_est, d_gt, d_test, diameter, delta, tau_arr, normalized_by_diameter, cost_type)
     return errors if batched else errors[0]
+
+
+def _crop_to_models(
+    d_est: np.ndarray, d_gt: np.ndarray, d_test: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The three depths cropped to the box where any render (estimates or GT) is > 0, and its (u0, v0).
+
+    A pixel outside both renders is in neither visibility mask, so it adds nothing to VSD's union,
+    intersection or costs: the crop is exact, and the work scales with the object, not the image.
+    """
+    present = (d_gt > 0) | (d_est > 0).any(axis=0)  # NaN is not > 0; an inf only widens the box
+    rows, cols = np.flatnonzero(present.any(axis=1)), np.flatnonzero(present.any(axis=0))
+    if rows.size == 0:
+        return d_est[:, :0, :0], d_gt[:0, :0], d_test[:0, :0], np.zeros(2)
+    v0, v1, u0, u1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    box = (slice(v0, v1), slice(u0, u1))
+    return d_est[(slice(None), *box)], d_gt[box], d_test[box], np.array([u0, v0], dtype=np.float64)
 
 
 def _check_vsd_args(
