@@ -23,8 +23,9 @@ import os
 import statistics
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
+
+from _compare import emit, source_env
 
 ROOT = Path(__file__).resolve().parents[1]
 GOALS_S = {"--help": 0.3, "plugins": 0.8, "validate": 0.8}
@@ -50,22 +51,6 @@ def cpu_seconds(argv: list[str], env: dict[str, str]) -> float:
     if proc.returncode != 0:
         raise SystemExit(f"{' '.join(argv)} exited {proc.returncode}: {proc.stderr.read().decode()[-2000:]}")
     return usage.ru_utime + usage.ru_stime
-
-
-def source_env(source: Path | None, bytecode: bool) -> dict[str, str]:
-    """The children's environment: bytecode on or off, and another checkout first on the path."""
-    env = dict(os.environ)
-    env.pop("PYTHONDONTWRITEBYTECODE", None)
-    if not bytecode:
-        env["PYTHONDONTWRITEBYTECODE"] = "1"
-    if source is not None:
-        shim = Path(tempfile.mkdtemp(prefix="posekit-bench-cli-"))
-        (shim / "posekit").symlink_to(source.resolve() / "framework")
-        plugins = source.resolve() / "framework" / "plugins"
-        if not plugins.exists():
-            plugins.symlink_to(source.resolve() / "plugins")  # posekit.plugins of that checkout
-        env["PYTHONPATH"] = f"{shim}{os.pathsep}{env.get('PYTHONPATH', '')}"
-    return env
 
 
 def table(label: str, samples: dict[str, list[float]], base: dict[str, list[float]] | None) -> list[str]:
@@ -115,10 +100,7 @@ def main() -> None:
     before = samples[next(iter(sources))] if args.source is not None else None
     for src in sources:
         lines += table(src, samples[src], before if src == "this checkout" else None)
-    text = "\n".join(lines)
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    emit(lines, args.out)
 
 
 if __name__ == "__main__":

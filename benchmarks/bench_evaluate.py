@@ -27,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_cli import source_env  # noqa: E402
+from _compare import emit, source_env  # noqa: E402
 
 PIPELINE = """\
 name: trivial_oracle
@@ -129,10 +129,7 @@ def main() -> None:
         m_b, m_a = runs["before"][0]["metrics"], runs["this checkout"][0]["metrics"]
         diff = max(abs((m_b[k] or 0.0) - (m_a[k] or 0.0)) for k in m_b)
         lines += ["", f"speed-up before / after: {before / after:.2f}× · largest metric difference: {diff:.2e}"]
-    text = "\n".join(lines)
-    print(text)
-    if args.out:
-        args.out.write_text(text + "\n")
+    emit(lines, args.out)
 
 
 if __name__ == "__main__":

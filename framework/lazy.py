@@ -12,7 +12,9 @@ from __future__ import annotations
 import importlib.util
 import sys
 import threading
+from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 _LOCK = threading.Lock()
 _DEFERRED: list[str] = []  # names bound by lazy_module, in order
@@ -56,3 +58,63 @@ def warm() -> list[str]:
     for name in names:
         sys.modules[name].__dict__  # noqa: B018  (any attribute read runs a deferred module's code)
     return names
+
+
+_PLOTLY_DRAWING = "open3d.visualization.draw_plotly"
+_PLOTLY_FUNCTIONS = ("get_plotly_fig", "draw_plotly", "draw_plotly_server")
+
+
+def open3d() -> ModuleType:
+    """``open3d``, imported without loading dash and plotly (a third of its import time).
+
+    ``import open3d`` imports ``open3d.visualization``, which imports its Plotly drawing helpers and
+    with them dash and plotly; posekit draws nothing with them. A stand-in for that one submodule
+    is registered first: its three functions (and any other attribute) load the real module on
+    first use, so ``open3d.visualization.draw_plotly(...)`` still works.
+    """
+    if "open3d" not in sys.modules:
+        with _LOCK:
+            _defer_plotly_drawing()
+    import open3d as o3d
+
+    return o3d
+
+
+def _defer_plotly_drawing() -> None:
+    if _PLOTLY_DRAWING in sys.modules:
+        return
+    spec = importlib.util.find_spec("open3d")  # a top-level name: finding it imports nothing
+    if spec is None or not spec.submodule_search_locations:
+        return
+    path = Path(next(iter(spec.submodule_search_locations))) / "visualization" / "draw_plotly.py"
+    if not path.is_file():
+        return  # another open3d layout: import it as it is
+    stand_in = ModuleType(_PLOTLY_DRAWING, "Stand-in of open3d's Plotly helpers; loads them on first use.")
+    loaded: list[ModuleType] = []
+
+    def real() -> ModuleType:
+        if not loaded:
+            real_spec = importlib.util.spec_from_file_location(_PLOTLY_DRAWING, path)
+            assert real_spec is not None and real_spec.loader is not None
+            module = importlib.util.module_from_spec(real_spec)
+            real_spec.loader.exec_module(module)
+            loaded.append(module)
+        return loaded[0]
+
+    def forward(name: str) -> Any:
+        def call(*args: Any, **kwargs: Any) -> Any:
+            return getattr(real(), name)(*args, **kwargs)
+
+        call.__name__ = name
+        return call
+
+    for name in _PLOTLY_FUNCTIONS:
+        setattr(stand_in, name, forward(name))
+
+    def attribute(name: str) -> Any:  # PEP 562; the import system's probes (__path__, ...) load nothing
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(real(), name)
+
+    stand_in.__getattr__ = attribute  # type: ignore[attr-defined]
+    sys.modules[_PLOTLY_DRAWING] = stand_in

@@ -124,6 +124,23 @@ class Pipeline:
             "nodes": nodes,
         }
 
+    def warm_up(self, models: Models) -> dict[str, str]:
+        """Load now what the first frame would: the deferred libraries (``posekit.lazy``: cv2, scipy,
+        trimesh; open3d) and each node's :meth:`Stage.warm_up`. Returns ``{node: error}`` for the
+        nodes whose warm-up failed; their first frame reports the same failure where it belongs.
+        """
+        from posekit.lazy import open3d, warm
+
+        warm()
+        open3d()
+        failed = {}
+        for node_name, stage in self.nodes.items():
+            try:
+                stage.warm_up(models)
+            except Exception as err:  # the frame that needs it fails with the node's name
+                failed[node_name] = _format_error(err)
+        return failed
+
     def __call__(self, frame: Frame, models: Models) -> FrameResult:
         """Run every node on ``frame``; never raises for a node's failure."""
         result = FrameResult(frame_id=frame.frame_id, pipeline=self.name, base_from_cam=frame.base_from_cam)

@@ -209,6 +209,12 @@ class Stage:
         """Effective params as a JSON-serialisable dict."""
         return self.params.model_dump(mode="json")
 
+    def warm_up(self, models: Models) -> None:
+        """Do now what the first frame would otherwise pay for: load libraries and models, fill
+        per-model caches. Workers call it before their first frame, so that frame times are the
+        method's own; robot code may call it after loading the pipeline. The default does nothing.
+        """
+
 
 def _check_frame(name: str, frame: Frame, need: frozenset[str]) -> None:
     """The frame's rgb, depth, extrinsics and ground truth, as far as ``need`` asks for them."""

@@ -97,8 +97,14 @@ def _child_main(
     registry_factory: RegistryFactory,
     memory_bytes: int | None = None,
 ) -> None:
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread per worker: the workers are the parallelism, and on this code's small
+    # matrices a second BLAS thread doubled the CPU of a frame without making it faster
+    threadpool_limits(limits=1, user_api="blas")
     registry = registry_factory()
     pipe = load_pipeline(config, registry=registry)
+    pipe.warm_up(models)  # libraries and per-model caches: not the first frame's time
     registry.pm.register(_NodeReporter(conn), name="posekit-worker-reporter")
     limit_memory(memory_bytes)  # after the imports: the cap is for the frames
     conn.send(("ready", None))

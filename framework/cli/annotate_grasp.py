@@ -160,7 +160,10 @@ def pick_vertices(vertices: np.ndarray) -> list[int]:
     if not _has_display():
         raise InputError("--pick: no display (DISPLAY and WAYLAND_DISPLAY are unset); give --vertex I instead")
     import numpy as np
-    import open3d as o3d
+
+    from posekit.lazy import open3d
+
+    o3d = open3d()
 
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(vertices, dtype=np.float64)))
     viewer = o3d.visualization.VisualizerWithEditing()

@@ -41,9 +41,10 @@ _MAX_RAYS_PER_CAST = 4_000_000
 
 
 def _o3d() -> Any:
-    import open3d as o3d  # imported lazily: importing open3d costs ~0.5 s
+    """open3d, imported on first use (posekit.lazy.open3d: without its plotly helpers)."""
+    from posekit.lazy import open3d
 
-    return o3d
+    return open3d()
 
 
 @dataclass(frozen=True, eq=False)

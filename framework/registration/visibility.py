@@ -17,7 +17,7 @@ from posekit.geometry.render import ModelRenderer
 from posekit.registration.association import LevelSamples, pixel_indices
 from posekit.types import CameraIntrinsics, ObjectModel
 
-__all__ = ["render_visibility", "self_occlusion_visibility", "zbuffer_visibility"]
+__all__ = ["prepare_occlusion_scene", "render_visibility", "self_occlusion_visibility", "zbuffer_visibility"]
 
 
 class _OcclusionScenes:
@@ -31,7 +31,9 @@ class _OcclusionScenes:
         with self._lock:
             scene = self._cache.get(model)
             if scene is None:
-                import open3d as o3d
+                from posekit.lazy import open3d
+
+                o3d = open3d()
 
                 scene = o3d.t.geometry.RaycastingScene()
                 scene.add_triangles(
@@ -44,6 +46,11 @@ class _OcclusionScenes:
 
 _occlusion_scenes = _OcclusionScenes()
 _renderer = ModelRenderer()
+
+
+def prepare_occlusion_scene(model: ObjectModel) -> None:
+    """Build ``model``'s occlusion scene now (a worker's warm-up), not in the first frame's z-test."""
+    _occlusion_scenes.get(model)
 
 
 def zbuffer_visibility(model: ObjectModel, poses: np.ndarray, samples: LevelSamples, tol: float) -> np.ndarray:
@@ -69,7 +76,9 @@ def zbuffer_visibility(model: ObjectModel, poses: np.ndarray, samples: LevelSamp
     to_eye = eye[a_idx] - samples.points[n_idx]  # (K, 3)
     to_eye /= np.sqrt(np.einsum("ki,ki->k", to_eye, to_eye))[:, None]
     rays[:, 3:] = to_eye
-    import open3d as o3d
+    from posekit.lazy import open3d
+
+    o3d = open3d()
 
     hidden = _occlusion_scenes.get(model).test_occlusions(o3d.core.Tensor.from_numpy(rays), tnear=tol).numpy()
     out[a_idx[hidden], n_idx[hidden]] = False

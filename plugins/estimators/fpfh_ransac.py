@@ -117,9 +117,10 @@ class ModelFeatures:
 
 
 def _o3d() -> Any:
-    import open3d as o3d  # lazily: importing open3d costs ~0.5 s
+    """open3d, imported on first use (posekit.lazy.open3d: without its plotly helpers)."""
+    from posekit.lazy import open3d
 
-    return o3d
+    return open3d()
 
 
 def _cloud(points: np.ndarray, normals: np.ndarray) -> Any:

@@ -216,6 +216,12 @@ class MultiStartICP(Refiner):
         self.guard = self.icp_params.min_inlier_fraction if p.min_inlier_fraction is None else p.min_inlier_fraction
         self._samples = ModelSampleCache(self.seed, self.icp_params.n_model_points)
 
+    def warm_up(self, models: Models) -> None:
+        """The base refiner's warm-up, and every model's samples."""
+        self.base.warm_up(models)
+        for model in models.values():
+            self._samples.get(model)
+
     # -- starts -------------------------------------------------------------------------------
 
     def start_rotations(

@@ -48,9 +48,10 @@ class Open3dIcpParams(StageParams, RegionSettings):
 
 
 def _o3d() -> Any:
-    import open3d as o3d  # lazily: importing open3d costs ~0.5 s
+    """open3d, imported on first use (posekit.lazy.open3d: without its plotly helpers)."""
+    from posekit.lazy import open3d
 
-    return o3d
+    return open3d()
 
 
 class Open3dICP(Refiner):

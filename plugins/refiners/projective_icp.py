@@ -28,6 +28,7 @@ from posekit.registration import (
     unchanged_hypothesis,
     window_radius,
 )
+from posekit.registration.visibility import prepare_occlusion_scene
 from posekit.stages import Models, Refiner, StageParams
 from posekit.types import Frame, ObjectModel, PoseHypothesis
 
@@ -60,6 +61,13 @@ class ProjectiveICP(Refiner):
     def model_samples(self, model: ObjectModel) -> tuple[np.ndarray, np.ndarray]:
         """The cached (n_model_points, 3) samples and normals of ``model``."""
         return self._samples.get(model)
+
+    def warm_up(self, models: Models) -> None:
+        """Every model's samples, and its occlusion scene when the ray-cast z-test is on."""
+        for model in models.values():
+            self.model_samples(model)
+            if self.params.zbuffer and not self.params.zbuffer_render:
+                prepare_occlusion_scene(model)
 
     def scene_for(
         self, frame: Frame, model: ObjectModel, poses: np.ndarray, hypothesis: PoseHypothesis | None = None

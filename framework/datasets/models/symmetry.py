@@ -63,9 +63,9 @@ class _SymmetryTest:
     """Measures how far a transform moves the surface off itself (point-to-mesh distances)."""
 
     def __init__(self, model: ObjectModel, n_samples: int, seed: int) -> None:
-        import open3d
+        from posekit.lazy import open3d
 
-        o3d: Any = open3d  # its stubs lack the numpy constructors of Tensor
+        o3d: Any = open3d()  # its stubs lack the numpy constructors of Tensor
         points, _ = sample_points(model, n_samples, np.random.default_rng(seed))
         verts = model.vertices
         if len(verts) > n_samples:

@@ -137,7 +137,9 @@ class _Background:
     def scene(self) -> Any:
         """The world-frame Open3D ``RaycastingScene`` of the triangles (built on first use), or None."""
         if self._scene is None and len(self.faces):
-            import open3d as o3d
+            from posekit.lazy import open3d
+
+            o3d = open3d()
 
             self._scene = o3d.t.geometry.RaycastingScene()
             self._scene.add_triangles(
@@ -160,7 +162,9 @@ class _Background:
         if intr.distortion is None and len(self.faces) <= _RASTER_MAX_FACES:
             verts_cam = (self.vertices - world_from_cam[:3, 3]) @ world_from_cam[:3, :3]
             return _raster_triangles(verts_cam, self.faces, intr)
-        import open3d as o3d
+        from posekit.lazy import open3d
+
+        o3d = open3d()
 
         rays = np.empty((n, 6), dtype=np.float32)
         rays[:, :3] = world_from_cam[:3, 3].astype(np.float32)

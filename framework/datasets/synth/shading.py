@@ -19,7 +19,9 @@ cv2 = lazy_module("cv2")
 
 def _world_scene(vertices: np.ndarray, faces: np.ndarray, places: Sequence[Placement]) -> Any:
     """A world-frame ``RaycastingScene`` of some background triangles and placed models (None if empty)."""
-    import open3d as o3d
+    from posekit.lazy import open3d
+
+    o3d = open3d()
 
     verts = [np.asarray(vertices, dtype=np.float64).reshape(-1, 3)]
     tris = [np.asarray(faces, dtype=np.int64).reshape(-1, 3)]
@@ -99,7 +101,9 @@ def cast_shadow(
     Shadow rays leave every other pixel's surface point (lifted off it along the normal) towards
     the light; the static scene's BVH is built once per scene, the frame's extra placements' per frame.
     """
-    import open3d as o3d
+    from posekit.lazy import open3d
+
+    o3d = open3d()
 
     static_ids = {id(p) for p in state.layout.placements}
     if state.shadow_scene is None:

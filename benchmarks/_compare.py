@@ -1,0 +1,31 @@
+"""Shared by the before/after benchmarks: run another checkout's code, and print or save a table."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+
+def source_env(source: Path | None, bytecode: bool) -> dict[str, str]:
+    """The children's environment: bytecode on or off, and another checkout first on the path."""
+    env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    if not bytecode:
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
+    if source is not None:
+        shim = Path(tempfile.mkdtemp(prefix="posekit-bench-cli-"))
+        (shim / "posekit").symlink_to(source.resolve() / "framework")
+        plugins = source.resolve() / "framework" / "plugins"
+        if not plugins.exists():
+            plugins.symlink_to(source.resolve() / "plugins")  # posekit.plugins of that checkout
+        env["PYTHONPATH"] = f"{shim}{os.pathsep}{env.get('PYTHONPATH', '')}"
+    return env
+
+
+def emit(lines: list[str], out: Path | None) -> None:
+    """Print the table and, with ``out``, write it there too (Markdown)."""
+    text = "\n".join(lines)
+    print(text)
+    if out is not None:
+        out.write_text(text + "\n")
