@@ -17,15 +17,32 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from multiprocessing.connection import Connection
 from typing import Any
 
+from posekit.errors import DatasetError, InputError
 from posekit.hookspecs import hookimpl
 from posekit.registry import Registry, get_registry
 from posekit.runner import FrameResult, Pipeline, load_pipeline
 from posekit.stages import Models
-from posekit.types import Frame
+from posekit.types import Frame, FrameId
 
-__all__ = ["IsolatedPipeline", "death_message", "is_infrastructure_error", "limit_memory", "parse_memory"]
+__all__ = [
+    "FrameSource",
+    "IsolatedPipeline",
+    "death_message",
+    "failed_result",
+    "is_infrastructure_error",
+    "limit_memory",
+    "parse_memory",
+]
 
 RegistryFactory = Callable[[], Registry]
+#: Reads a frame by key; raises DatasetError/InputError for a broken frame.
+FrameSource = Callable[[FrameId], Frame]
+
+
+def failed_result(pipeline: str, key: FrameId, where: str, message: str) -> FrameResult:
+    """The result of a frame that could not even start (unreadable frame, lost worker)."""
+    return FrameResult(frame_id=key, pipeline=pipeline, errors={where: message})
+
 
 #: Messages of frames lost to the machinery, not the plugin (a dead or timed-out worker): retried on resume.
 WORKER_DIED = "worker process"
@@ -96,6 +113,7 @@ def _child_main(
     models: Models,
     registry_factory: RegistryFactory,
     memory_bytes: int | None = None,
+    frame_source: FrameSource | None = None,
 ) -> None:
     from threadpoolctl import threadpool_limits
 
@@ -115,6 +133,15 @@ def _child_main(
             return
         if msg is None:
             return
+        if isinstance(msg, FrameId):  # read here, not in the parent: no pickled images, no lock
+            try:
+                msg = frame_source(msg)  # type: ignore[misc]
+            except (DatasetError, InputError) as err:
+                conn.send(("result", failed_result(pipe.name, msg, "dataset", str(err))))
+                continue
+            except Exception as err:  # an unexpected reader error is this frame's, not the worker's
+                conn.send(("result", failed_result(pipe.name, msg, "dataset", f"{type(err).__name__}: {err}")))
+                continue
         result = pipe(msg, models)
         result.node_outputs = {}  # not needed by the parent; keeps the pipe light
         conn.send(("result", result))
@@ -137,6 +164,8 @@ class IsolatedPipeline:
         memory_bytes: cap on the child's address space (``RLIMIT_AS``; None: no cap).
         recycle_every: replace the child by a fresh one after this many frames (None: never),
             so memory a plugin leaks is given back.
+        frame_source: a picklable reader (``BopDataset.frame``) sent to the child, which then
+            accepts a :class:`FrameId` in place of a frame and reads it itself.
     """
 
     def __init__(
@@ -152,9 +181,11 @@ class IsolatedPipeline:
         hook: Any = None,
         memory_bytes: int | None = None,
         recycle_every: int | None = None,
+        frame_source: FrameSource | None = None,
     ) -> None:
         self.config = dict(config)
         self.memory_bytes = memory_bytes
+        self.frame_source = frame_source
         self.recycle_every = recycle_every if recycle_every is None or recycle_every > 0 else None
         self.starts = 0  # children started
         self._frames_in_child = 0
@@ -184,7 +215,7 @@ class IsolatedPipeline:
         parent, child = self._ctx.Pipe()
         proc = self._ctx.Process(
             target=_child_main,
-            args=(child, self.config, self.models, self.registry_factory, self.memory_bytes),
+            args=(child, self.config, self.models, self.registry_factory, self.memory_bytes, self.frame_source),
             daemon=True,
             name=f"posekit-{self.name}",
         )
@@ -214,8 +245,11 @@ class IsolatedPipeline:
             self._conn.close()
         self._proc = self._conn = None
 
-    def __call__(self, frame: Frame) -> FrameResult:
-        """Run one frame; a timeout or a crash is recorded in the result, never raised."""
+    def __call__(self, frame: Frame | FrameId) -> FrameResult:
+        """Run one frame (or, with a ``frame_source``, the frame of a key, read in the child); a timeout
+        or a crash is recorded in the result, never raised."""
+        if isinstance(frame, FrameId) and self.frame_source is None:
+            raise TypeError("IsolatedPipeline got a FrameId but has no frame_source to read it with")
         conn = self._conn or self._start()
         conn.send(frame)
         deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
@@ -247,14 +281,17 @@ class IsolatedPipeline:
                     replay_hooks(self.hook, payload)
                 return payload
 
-    def _failed(self, frame: Frame, node: str | None, message: str, start: float) -> FrameResult:
+    def _failed(self, frame: Frame | FrameId, node: str | None, message: str, start: float) -> FrameResult:
         result = self._failed_result(frame, node, message, start)
         if self.hook is not None:
             replay_hooks(self.hook, result)
         return result
 
-    def _failed_result(self, frame: Frame, node: str | None, message: str, start: float) -> FrameResult:
-        result = FrameResult(frame_id=frame.frame_id, pipeline=self.name, base_from_cam=frame.base_from_cam)
+    def _failed_result(self, frame: Frame | FrameId, node: str | None, message: str, start: float) -> FrameResult:
+        if isinstance(frame, FrameId):
+            result = FrameResult(frame_id=frame, pipeline=self.name)
+        else:
+            result = FrameResult(frame_id=frame.frame_id, pipeline=self.name, base_from_cam=frame.base_from_cam)
         order = self.order
         running = node or (order[0] if order else "pipeline")
         result.errors[running] = message

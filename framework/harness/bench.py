@@ -293,7 +293,7 @@ def _run_pipeline(setup: _BenchSetup, pipe: Pipeline, label: str) -> list[dict[s
     setup.registry.pm.register(observer)
     try:
         with observer, open(pred_path, "a", encoding="utf-8") as handle:
-            for result in runner.run(todo, lambda key: setup.dataset.frame(key)):
+            for result in runner.run(todo, setup.dataset.frame):  # picklable: the workers read the frames
                 write_jsonl_record(handle, result.to_record())
     finally:
         setup.registry.pm.unregister(observer)

@@ -11,10 +11,11 @@ call the observer hooks of this process for it, so progress bars and timers work
 
 from __future__ import annotations
 
+import pickle
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 from posekit.errors import ConfigError, DatasetError, InputError
@@ -22,17 +23,9 @@ from posekit.registry import get_registry
 from posekit.runner import FrameResult, Pipeline
 from posekit.stages import Models
 from posekit.types import Frame, FrameId
-from posekit.worker import TIMED_OUT, IsolatedPipeline, limit_memory, replay_hooks
+from posekit.worker import TIMED_OUT, FrameSource, IsolatedPipeline, failed_result, limit_memory, replay_hooks
 
 __all__ = ["FrameSource", "LocalExecutor", "RayExecutor", "failed_result", "make_executor"]
-
-#: Reads a frame by key; raises DatasetError/InputError for a broken frame.
-FrameSource = Callable[[FrameId], Frame]
-
-
-def failed_result(pipeline: str, key: FrameId, where: str, message: str) -> FrameResult:
-    """The result of a frame that could not even start (unreadable frame, lost worker)."""
-    return FrameResult(frame_id=key, pipeline=pipeline, errors={where: message})
 
 
 class LocalExecutor:
@@ -68,11 +61,13 @@ class LocalExecutor:
         read_lock = threading.Lock()
         hook = self.pipeline.registry.hook
         name = self.pipeline.name
+        in_workers = _picklable(read_frame)  # then each worker reads its own frames
 
         def work() -> None:
             iso = IsolatedPipeline.from_pipeline(
                 self.pipeline, self.models, timeout_s=self.timeout_s, hook=None,
                 memory_bytes=self.memory_bytes, recycle_every=self.recycle_every,
+                frame_source=read_frame if in_workers else None,
             )  # fmt: skip
             try:
                 while True:
@@ -80,6 +75,9 @@ class LocalExecutor:
                         key = todo.get_nowait()
                     except queue.Empty:
                         return
+                    if in_workers:
+                        done.put(iso(key))
+                        continue
                     try:
                         with read_lock:
                             frame = read_frame(key)
@@ -103,6 +101,15 @@ class LocalExecutor:
             yield item
         for thread in threads:
             thread.join()
+
+
+def _picklable(obj: object) -> bool:
+    """Whether ``obj`` can be sent to a worker process (a bound ``BopDataset.frame`` can, a lambda not)."""
+    try:
+        pickle.dumps(obj)
+    except Exception:  # pickling raises many types (PicklingError, TypeError, AttributeError)
+        return False
+    return True
 
 
 class _RayPipelineActor:
