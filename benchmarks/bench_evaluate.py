@@ -11,12 +11,15 @@
    (from cProfile in one extra run). With ``--source``, the same evaluation also runs on another
    checkout (first on ``PYTHONPATH``), interleaved with this one: the ratio is before / after, and
    the two must give the same metrics (the check prints the largest difference).
+3. ``posekit eval`` on the run's BOP results CSV, as a user runs it: the CPU of the whole process
+   (start-up and reading included), in the same rounds.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -79,6 +82,16 @@ def evaluate_once(env: dict[str, str], root: Path, pred: Path, profile: bool = F
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def eval_cli_cpu(env: dict[str, str], csv: Path, root: Path, out: Path) -> float:
+    """CPU seconds of one ``posekit eval RESULTS.csv`` process (start-up, reading, evaluation, metrics.json)."""
+    argv = [sys.executable, "-m", "posekit.cli", "eval", str(csv), "--dataset", str(root), "--out", str(out)]
+    proc = subprocess.Popen(argv, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"posekit eval failed: {proc.stderr.read().decode()[-2000:]}")  # type: ignore[union-attr]
+    return usage.ru_utime + usage.ru_stime
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenes", type=int, default=2)
@@ -101,10 +114,13 @@ def main() -> None:
     if args.source is not None:
         sources = {"before": source_env(args.source, bytecode=True), **sources}
     runs: dict[str, list[dict]] = {name: [] for name in sources}
+    cli: dict[str, list[float]] = {name: [] for name in sources}
+    csv = next((tmp / "bench" / "trivial_oracle").glob("*.csv"))
     shares = {name: evaluate_once(env, root, pred, profile=True)["shares"] for name, env in sources.items()}
-    for _ in range(args.repeats):
+    for rep in range(args.repeats):
         for name, env in sources.items():
             runs[name].append(evaluate_once(env, root, pred))
+            cli[name].append(eval_cli_cpu(env, csv, root, tmp / f"eval-{rep}-{name.replace(' ', '_')}"))
 
     frames = args.scenes * args.frames
     n_est = runs["this checkout"][0]["metrics"]["n_estimates"]
@@ -123,6 +139,13 @@ def main() -> None:
             f"| {name} | {statistics.median(cpu):.2f} | {min(cpu):.2f} – {max(cpu):.2f} | {' | '.join(cells)} | "
             f"{values[0]['metrics']['AR']:.4f} |"
         )
+    n_rows = len(csv.read_text().splitlines()) - 1
+    lines += ["", f"`posekit eval` of the {n_rows}-row results CSV, CPU s per process (median of {args.repeats}):"]
+    for name, values in cli.items():
+        lines.append(f"- {name}: {statistics.median(values):.2f} ({min(values):.2f} – {max(values):.2f})")
+    if args.source is not None:
+        ratio = statistics.median(cli["before"]) / statistics.median(cli["this checkout"])
+        lines.append(f"- speed-up before / after: {ratio:.2f}×")
     if args.source is not None:
         before = statistics.median(v["cpu_s"] for v in runs["before"])
         after = statistics.median(v["cpu_s"] for v in runs["this checkout"])
