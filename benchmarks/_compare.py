@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def source_env(source: Path | None, bytecode: bool) -> dict[str, str]:
@@ -29,3 +34,13 @@ def emit(lines: list[str], out: Path | None) -> None:
     print(text)
     if out is not None:
         out.write_text(text + "\n")
+
+
+def run_child(code: str, args: list[str], env: dict[str, str], what: str) -> dict:
+    """Run ``python -c code *args`` in ``env`` from the repository root; its last stdout line, as JSON."""
+    out = subprocess.run(
+        [sys.executable, "-c", code, *args], env=env, cwd=ROOT, capture_output=True, text=True, check=False
+    )
+    if out.returncode != 0:
+        raise SystemExit(f"{what} failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])

@@ -18,7 +18,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
@@ -30,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _compare import emit, source_env  # noqa: E402
+from _compare import emit, run_child, source_env  # noqa: E402
 
 PIPELINE = """\
 name: trivial_oracle
@@ -73,13 +72,7 @@ CHILD = textwrap.dedent(
 
 def evaluate_once(env: dict[str, str], root: Path, pred: Path, profile: bool = False) -> dict:
     """One fresh-process evaluation: its CPU seconds, metrics and (``profile``) kernel shares."""
-    out = subprocess.run(
-        [sys.executable, "-c", CHILD, str(root), str(pred), "1" if profile else "0"],
-        env=env, cwd=ROOT, capture_output=True, text=True, check=False,
-    )  # fmt: skip
-    if out.returncode != 0:
-        raise SystemExit(f"evaluation failed:\n{out.stderr[-3000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return run_child(CHILD, [str(root), str(pred), "1" if profile else "0"], env, "the evaluation")
 
 
 def eval_cli_cpu(env: dict[str, str], csv: Path, root: Path, out: Path) -> float:

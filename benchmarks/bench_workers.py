@@ -20,9 +20,7 @@ medians over the repeats are reported with their spread.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
-import subprocess
 import sys
 import tempfile
 import textwrap
@@ -31,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _compare import emit, source_env  # noqa: E402
+from _compare import emit, run_child, source_env  # noqa: E402
 
 CHILD = textwrap.dedent(
     """
@@ -52,13 +50,7 @@ CHILD = textwrap.dedent(
 
 def run_once(env: dict[str, str], root: Path, pipeline: Path, out: Path, workers: int) -> dict:
     """One fresh-process run phase: wall seconds and the frame times in the order they were written."""
-    proc = subprocess.run(
-        [sys.executable, "-c", CHILD, str(root), str(pipeline), str(out), str(workers)],
-        env=env, cwd=ROOT, capture_output=True, text=True, check=False,
-    )  # fmt: skip
-    if proc.returncode != 0:
-        raise SystemExit(f"run failed:\n{proc.stderr[-3000:]}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    return run_child(CHILD, [str(root), str(pipeline), str(out), str(workers)], env, "the run")
 
 
 def spread(values: list[float]) -> str:

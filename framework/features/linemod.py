@@ -29,8 +29,6 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, Field, field_validator
 
-from posekit.datasets.shaded import shade_render, shot_lights
-from posekit.datasets.textures import sensor_rgb
 from posekit.errors import InputError
 from posekit.geometry.camera import optical_axis_to_ray
 from posekit.geometry.render import ModelRenderer
@@ -348,6 +346,9 @@ def _render_view(
     model: ObjectModel, rotation: np.ndarray, distance_m: float, intr: CameraIntrinsics, renderer: ModelRenderer
 ) -> tuple[np.ndarray, np.ndarray]:
     """The shaded render (h, w, 3) uint8 RGB (studio lights, no noise) and its depth (h, w) float32 metres."""
+    from posekit.datasets.shaded import shade_render, shot_lights  # training only
+    from posekit.datasets.textures import sensor_rgb
+
     pose = np.eye(4)
     pose[:3, :3] = rotation
     pose[:3, 3] = np.array([0.0, 0.0, distance_m]) - rotation @ model.center

@@ -26,9 +26,6 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from posekit.datasets.shaded import shade_render, shot_lights
-from posekit.datasets.synth.resting import resting_poses
-from posekit.datasets.textures import sensor_rgb
 from posekit.errors import InputError
 from posekit.features.pape import edge_features
 from posekit.geometry.render import ModelRenderer
@@ -161,6 +158,8 @@ def distinct_rests(model: ObjectModel, min_probability: float) -> list[np.ndarra
     other (the azimuth grid covers the turn). Rests below ``min_probability`` are left out, but
     the most likely rest is always kept.
     """
+    from posekit.datasets.synth.resting import resting_poses  # the synthetic scenes: only for training
+
     poses = sorted(resting_poses(model), key=lambda p: -p.probability)
     syms = [np.eye(3)] + [np.asarray(s)[:3, :3] for s in model.symmetries_discrete]
     kept: list[np.ndarray] = []
@@ -237,6 +236,9 @@ def _render_view(
     rng: np.random.Generator,
 ) -> dict[str, np.ndarray]:
     """One view's features and cue crops (keys: pts, ori, dep, hue, count, g, m, d, n)."""
+    from posekit.datasets.shaded import shade_render, shot_lights  # rendering views: training only
+    from posekit.datasets.textures import sensor_rgb
+
     out = renderer.render_scene(intr, [(model, pose)], uvs=True)
     mask = out.depth > 0
     lights, ambient = shot_lights(None, False)  # the fixed studio set-up

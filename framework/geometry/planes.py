@@ -40,8 +40,10 @@ __all__ = [
     "on_support",
     "planar_frame",
     "planarity_rms_m",
+    "principal_directions",
     "principal_plane",
     "support_rectangle",
+    "support_tests",
 ]
 
 
@@ -58,11 +60,20 @@ def _plane_from_triplets(p: np.ndarray) -> np.ndarray:
     return np.concatenate([n, -(n * p[:, 0]).sum(axis=1, keepdims=True)], axis=1)
 
 
+def principal_directions(centred: np.ndarray) -> np.ndarray:
+    """(3, 3) rows: the principal directions of ``centred: (N, 3)`` (mean-free), by decreasing spread.
+
+    The eigenvectors of the 3 × 3 scatter matrix: the right singular vectors of an SVD of the
+    points (up to sign), at a fraction of its cost on thousands of points.
+    """
+    _, vecs = np.linalg.eigh(centred.T @ centred)
+    return vecs[:, ::-1].T
+
+
 def _refine_plane(points: np.ndarray) -> np.ndarray:
     """Least-squares plane (4,) of ``points: (N, 3)``, normal towards the camera (d > 0)."""
     centroid = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
-    n = vt[-1]
+    n = principal_directions(points - centroid)[-1]
     d = -n @ centroid
     return np.concatenate([n, [d]]) * (1.0 if d > 0 else -1.0)
 
@@ -78,8 +89,12 @@ def _best_plane(
     idx = rng.integers(0, len(points), size=(iterations, 3))
     cand = _plane_from_triplets(points[idx])
     subset = points[rng.choice(len(points), size=min(score_points, len(points)), replace=False)]
-    dist = np.abs(subset @ cand[:, :3].T + cand[:, 3])
-    counts = (dist < distance_m).sum(axis=0)
+    # float32 and count_nonzero: the (score_points, iterations) matrix is most of a plane's cost
+    cand32 = cand.astype(np.float32)
+    dist = subset.astype(np.float32) @ cand32[:, :3].T
+    dist += cand32[:, 3]
+    np.abs(dist, out=dist)
+    counts = np.count_nonzero(dist < distance_m, axis=0)
     counts[np.linalg.norm(cand[:, :3], axis=1) == 0] = 0
     best = int(np.argmax(counts))
     return cand[best], float(counts[best] * len(points) / len(subset))
@@ -157,7 +172,7 @@ def support_rectangle(point_map: np.ndarray, mask: np.ndarray) -> tuple[np.ndarr
     if len(pts) < 3:
         return np.eye(3)[:2], np.zeros(2), np.zeros(2)
     centred = pts - pts.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred[:: max(1, len(centred) // 4000)], full_matrices=False)
+    vt = principal_directions(centred[:: max(1, len(centred) // 4000)])
     coords = pts @ vt[:2].T
     lo, hi = coords.min(axis=0), coords.max(axis=0)
     order = np.argsort(lo - hi)  # largest spread first
@@ -167,13 +182,28 @@ def support_rectangle(point_map: np.ndarray, mask: np.ndarray) -> tuple[np.ndarr
 def on_support(points: np.ndarray, support: PlaneSupport, *, distance_m: float, margin_m: float) -> np.ndarray:
     """Bool mask (...) of ``points: (..., 3)`` within ``distance_m`` of the support's plane and inside its
     rectangle grown by ``margin_m``: the plane taken as finite."""
-    basis = np.vstack([support.plane[:3], support.axes])  # (3, 3): distance, then the two rectangle axes
-    centre = np.concatenate([[-support.plane[3]], (support.lo + support.hi) / 2])
-    half = np.concatenate([[distance_m], (support.hi - support.lo) / 2 + margin_m])
-    dev = basis @ points.reshape(-1, 3).T  # (3, N): rows are contiguous, so the tests below are fast
+    on_plane, inside = support_tests(points.reshape(-1, 3), support, distance_m=distance_m, margin_m=margin_m)
+    return (on_plane & inside).reshape(points.shape[:-1])
+
+
+def support_tests(
+    points: np.ndarray, support: PlaneSupport, *, distance_m: float, margin_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) bool each: ``points: (N, 3)`` within ``distance_m`` of the support's infinite plane, and
+    inside its rectangle grown by ``margin_m`` (in the plane's axes, whatever the distance).
+
+    Computed in the points' dtype: pass float32 points for half the memory traffic (the tests
+    are at millimetres, far above float32's resolution at a few metres).
+    """
+    dtype = points.dtype if points.dtype in (np.float32, np.float64) else np.float64
+    basis = np.vstack([support.plane[:3], support.axes]).astype(dtype)  # distance, then the rectangle axes
+    centre = np.concatenate([[-support.plane[3]], (support.lo + support.hi) / 2]).astype(dtype)
+    half = np.concatenate([[distance_m], (support.hi - support.lo) / 2 + margin_m]).astype(dtype)
+    dev = basis @ np.asarray(points, dtype=dtype).T  # (3, N): rows are contiguous, so the tests below are fast
     dev -= centre[:, None]
     np.abs(dev, out=dev)
-    return (dev < half[:, None]).all(axis=0).reshape(points.shape[:-1])
+    within = dev < half[:, None]
+    return within[0], within[1] & within[2]
 
 
 def depth_edges(depth: np.ndarray, jump: float) -> np.ndarray:
@@ -220,6 +250,7 @@ def find_support_planes(
     plane elsewhere (the front faces of two shelf boards, say) can be found again as another
     support; a small plane's inliers all leave it.
     """
+    point_map = np.ascontiguousarray(point_map)  # a strided view would be copied by every test below
     pool = valid.copy()
     cuttable = valid & ~depth_edges(np.where(valid, point_map[..., 2], 0.0), depth_jump)
     total = int(valid.sum())

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from posekit.geometry.normals import normals_from_point_map
-from posekit.geometry.planes import PlaneSupport, depth_edges, find_support_planes, on_support
+from posekit.geometry.planes import PlaneSupport, depth_edges, find_support_planes, support_tests
 from posekit.lazy import lazy_module
 
 cv2 = lazy_module("cv2")
@@ -238,10 +238,13 @@ def support_free_segments(
         margin_m=s.margin_m,
     )
     background = [p for p in supports if p.is_support]  # a small plane is an object's own face: kept
-    flat = points.reshape(-1, 3)
+    flat = points.reshape(-1, 3).astype(np.float32)
     on_rect = np.zeros(len(flat), dtype=bool)
+    on_planes = []  # each support's infinite plane, for the coplanarity test below
     for support in background:  # on a support, inside its rectangle: removed
-        on_rect |= on_support(flat, support, distance_m=s.distance_m, margin_m=s.margin_m)
+        on_plane, inside = support_tests(flat, support, distance_m=s.distance_m, margin_m=s.margin_m)
+        on_rect |= on_plane & inside
+        on_planes.append(on_plane)
     keep = valid & ~on_rect.reshape(valid.shape)
     z = np.where(valid, points[..., 2], 0.0)
     keep &= ~(depth_edges(z, s.depth_jump) if s.cut_both_sides else far_side_edges(z, s.depth_jump))
@@ -252,9 +255,9 @@ def support_free_segments(
     # support beyond its rectangle, a slice for an object crossing the plane
     area = np.maximum(stats[:, cv2.CC_STAT_AREA], 1)
     coplanar = np.zeros(n)
-    for support in background:
-        on_plane = np.abs(flat @ support.plane[:3] + support.plane[3]) < s.distance_m
-        coplanar = np.maximum(coplanar, np.bincount(labels.ravel(), weights=on_plane, minlength=n) / area)
+    flat_labels = labels.ravel()
+    for on_plane in on_planes:
+        coplanar = np.maximum(coplanar, np.bincount(flat_labels[on_plane], minlength=n) / area)
     min_area = s.min_area_px * valid.size / (640 * 480)
     good = (stats[:, cv2.CC_STAT_AREA] >= min_area) & (coplanar <= s.max_coplanar_fraction)
     kept = [int(k) for k in np.flatnonzero(good[1:]) + 1]

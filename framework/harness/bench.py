@@ -21,7 +21,7 @@ import numpy as np
 from posekit.errors import ConfigError
 from posekit.harness.evaluate import evaluate_pipeline, load_eval_images, write_metrics_json
 from posekit.harness.executors import make_executor
-from posekit.harness.observers import ProgressObserver, StatusLine
+from posekit.harness.observers import ProgressObserver, StatusLine, stderr_console
 from posekit.harness.run import bop_dataset_name, bop_method_name, unlink_symlink, write_jsonl_record
 from posekit.metrics.grasp import ParallelGripper
 from posekit.registry import Registry, get_registry
@@ -289,6 +289,9 @@ def _run_pipeline(setup: _BenchSetup, pipe: Pipeline, label: str) -> list[dict[s
         setup.executor, pipe, setup.models, workers=setup.workers, timeout_s=timeout, ray_address=setup.ray_address,
         memory_bytes=setup.memory_bytes, recycle_every=setup.recycle_every,
     )  # fmt: skip
+    cluster = getattr(runner, "cluster", None)
+    if cluster and setup.progress:
+        stderr_console().print(f"[dim]{pipe.name}: {cluster}[/]", highlight=False)
     observer = ProgressObserver(len(todo), label, enabled=setup.progress)
     setup.registry.pm.register(observer)
     try:

@@ -148,9 +148,19 @@ class RayExecutor:
                 "the ray executor needs the 'ray' extra: pip install 'posekit[ray]'", field="--executor"
             ) from err
         self.ray = ray
+        #: How this process got its Ray cluster, for the progress output.
+        self.cluster = "reusing this process's Ray connection"
         if not ray.is_initialized():
+            started = time.monotonic()
             kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": max(1, int(workers))}
             ray.init(ignore_reinit_error=True, include_dashboard=False, log_to_driver=False, **kwargs)
+            took = time.monotonic() - started
+            self.cluster = (
+                f"connected to the running Ray cluster at {address} ({took:.1f} s)"
+                if address
+                else f"started a local Ray cluster ({took:.1f} s); to reuse one across runs: "
+                "`ray start --head` once, then --ray-address auto"
+            )
         self.pipeline = pipeline
         self.models = models
         self.workers = max(1, int(workers))

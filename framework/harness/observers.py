@@ -20,7 +20,7 @@ from rich.text import Text
 
 from posekit.hookspecs import hookimpl
 
-__all__ = ["ProgressObserver", "StageTimer", "StatusLine", "eta_seconds", "format_rate"]
+__all__ = ["ProgressObserver", "StageTimer", "StatusLine", "eta_seconds", "format_rate", "stderr_console"]
 
 
 class StageTimer:
@@ -92,7 +92,7 @@ class _SmoothRemainingColumn(ProgressColumn):
         return Text(f"eta {hours:d}:{minutes:02d}:{seconds:02d}", style="progress.remaining")
 
 
-def _stderr_console() -> Console:
+def stderr_console() -> Console:
     return Console(stderr=True)
 
 
@@ -108,7 +108,7 @@ class ProgressObserver:
             TextColumn("{task.fields[rate]}"),
             TimeElapsedColumn(),
             _SmoothRemainingColumn(),
-            console=console or _stderr_console(),
+            console=console or stderr_console(),
             disable=not enabled,
             transient=False,
         )
@@ -158,7 +158,7 @@ class StatusLine:
 
     def __enter__(self) -> StatusLine:
         if self.enabled:
-            console = self._console or _stderr_console()
+            console = self._console or stderr_console()
             self._status = console.status(self.messages[-1] if self.messages else "working", spinner="dots")
             self._status.start()
         return self

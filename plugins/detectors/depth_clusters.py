@@ -13,6 +13,7 @@ import numpy as np
 from pydantic import Field
 
 from posekit.geometry.camera import depth_to_point_map
+from posekit.geometry.planes import principal_directions
 from posekit.geometry.segments import segment_settings, support_free_segments
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame, ObjectModel
@@ -86,17 +87,23 @@ class DepthClusterDetector(Detector):
         segments = support_free_segments(points, depth > 0, self.rng(frame), settings)
         out: list[Detection] = []
         for label in segments.kept:
-            mask = segments.mask(label)
-            det = self._classify(frame, points[mask], mask, models)
+            x, y, w, h = (int(v) for v in segments.stats[label, :4])
+            box = (slice(y, y + h), slice(x, x + w))  # the cluster's work stays inside its box
+            local = segments.labels[box] == label
+            rgb = None if frame.rgb is None else frame.rgb[box][local]
+            det = self._classify(points[box][local], rgb, segments.mask(label), segments.box_xyxy(label), models)
             if det is not None:
                 out.append(det)
         out.sort(key=lambda d: -d.score)
         return out
 
-    def _classify(self, frame: Frame, pts: np.ndarray, mask: np.ndarray, models: Models) -> Detection | None:
+    def _classify(
+        self, pts: np.ndarray, rgb: np.ndarray | None, mask: np.ndarray, box_xyxy: np.ndarray, models: Models
+    ) -> Detection | None:
+        """The detection of one cluster: its points (n, 3), colours (n, 3) or None, (H, W) mask and (4,) box."""
         p = self.params
         centred = pts - pts.mean(axis=0)
-        _, _, vt = np.linalg.svd(centred[:: max(1, len(centred) // 4000)], full_matrices=False)
+        vt = principal_directions(centred[:: max(1, len(centred) // 4000)])
         proj = centred @ vt[:2].T
         extents = proj.max(axis=0) - proj.min(axis=0)
         ids = sorted(models)
@@ -107,21 +114,19 @@ class DepthClusterDetector(Detector):
         tied = [i for i, c in zip(ids, costs, strict=True) if c <= best + p.same_size_margin]
         chosen = ids[int(np.argmin(costs))]
         color_distance = None
-        if p.use_color and frame.rgb is not None:
+        if p.use_color and rgb is not None:
             colors = {i: _mean_color(models[i]) for i in tied}
             if all(c is not None for c in colors.values()):
-                seen = _chromaticity(frame.rgb[mask].astype(float).mean(axis=0))
+                seen = _chromaticity(rgb.astype(float).mean(axis=0))
                 dist = {i: float(np.linalg.norm(_chromaticity(colors[i]) - seen)) for i in tied}  # type: ignore[arg-type]
                 chosen = min(tied, key=dist.__getitem__)
                 color_distance = dist[chosen]
                 if color_distance > p.max_chroma_distance:
                     return None  # the right size but the wrong colour: clutter
-        ys, xs = np.nonzero(mask)
-        box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=float)
         return Detection(
             obj_id=chosen,
             score=float(np.exp(-best)),
-            bbox_xyxy=box,
+            bbox_xyxy=box_xyxy,
             mask=mask,
             extra={
                 "size_cost": best,

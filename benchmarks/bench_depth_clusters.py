@@ -1,0 +1,120 @@
+"""CPU per 640×480 frame of ``detectors.depth_clusters``, against its goal (≤ 30 ms) and another checkout.
+
+    .venv/bin/python benchmarks/bench_depth_clusters.py [--frames 8] [--rounds 5] [--source OLD_CHECKOUT]
+
+Eight rendered ``retail-fallen`` frames (seed 0, 640×480, 5 objects on the floor). Each round
+runs, in a fresh process per source, every frame three times after one warm-up pass, with one
+BLAS thread as in a bench worker, and records the CPU time of each ``detect`` call. The rounds
+alternate between the sources so that the machine's load hits both alike. Reported: the median
+over all calls, the median of the per-round medians' spread, the detections per frame (the two
+sources must agree on them) and the share of the main steps (cProfile, one extra run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import textwrap
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _compare import emit, run_child, source_env  # noqa: E402
+
+GOAL_MS = 30.0
+
+CHILD = textwrap.dedent(
+    """
+    import json, sys, time, cProfile, pstats
+    from threadpoolctl import threadpool_limits
+    from posekit.datasets.bop import BopDataset
+    from posekit.registry import get_registry
+    root, n_frames, profile = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "1"
+    ds = BopDataset(root)
+    models = ds.models()
+    frames = [ds.frame(k).without_gt() for k in list(ds.keys())[:n_frames]]
+    det = get_registry().build("detectors.depth_clusters")
+    found = [len(det.detect(frame=f, models=models)) for f in frames]
+    threadpool_limits(1, "blas")  # after the warm-up pass, once every BLAS is loaded (as a bench worker)
+    if profile:
+        prof = cProfile.Profile()
+        prof.enable()
+        for f in frames:
+            det.detect(frame=f, models=models)
+        prof.disable()
+        stats = pstats.Stats(prof).stats
+        total = sum(row[2] for row in stats.values())
+        steps = {}
+        for (file, _, name), row in stats.items():
+            if name in ("find_support_planes", "support_tests", "_classify", "depth_to_point_map", "depth_edges"):
+                steps[name] = steps.get(name, 0.0) + row[3] / total
+        print(json.dumps({"steps": steps}))
+        raise SystemExit
+    cpu = []
+    for _ in range(3):
+        for f in frames:
+            t = time.process_time()
+            det.detect(frame=f, models=models)
+            cpu.append(time.process_time() - t)
+    print(json.dumps({"cpu_ms": [1e3 * c for c in cpu], "found": found}))
+    """
+)
+
+
+def child(env: dict[str, str], root: Path, frames: int, profile: bool = False) -> dict:
+    return run_child(CHILD, [str(root), str(frames), "1" if profile else "0"], env, "the detector run")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=8)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--source", type=Path, default=None, help="another checkout, measured in the same rounds")
+    parser.add_argument("--out", type=Path, default=None, help="also write the table here (Markdown)")
+    args = parser.parse_args()
+
+    from posekit.datasets.synth import generate
+
+    tmp = Path(tempfile.mkdtemp(prefix="posekit-bench-depth-clusters-"))
+    root = generate("retail-fallen", tmp / "retailfallen", scenes=1, frames=args.frames, seed=0)
+    sources = {"this checkout": source_env(None, bytecode=True)}
+    if args.source is not None:
+        sources = {"before": source_env(args.source, bytecode=True), **sources}
+    calls: dict[str, list[float]] = {s: [] for s in sources}
+    rounds: dict[str, list[float]] = {s: [] for s in sources}
+    found: dict[str, list[int]] = {}
+    for _ in range(args.rounds):
+        for name, env in sources.items():
+            run = child(env, root, args.frames)
+            calls[name] += run["cpu_ms"]
+            rounds[name].append(statistics.median(run["cpu_ms"]))
+            found[name] = run["found"]
+    steps = {name: child(env, root, args.frames, profile=True)["steps"] for name, env in sources.items()}
+    lines = [
+        f"detectors.depth_clusters, retail-fallen 640×480, {args.frames} frames × 3 calls × {args.rounds} rounds, "
+        "CPU ms per frame (one BLAS thread)",
+        "",
+        "| source | median | round medians min – max | goal | met | detections per frame | "
+        "planes | support tests | classify |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name in sources:
+        med = statistics.median(calls[name])
+        sh = steps[name]
+        lines.append(
+            f"| {name} | {med:.1f} | {min(rounds[name]):.1f} – {max(rounds[name]):.1f} | ≤ {GOAL_MS:g} | "
+            f"{'yes' if med <= GOAL_MS else 'no'} | {found[name]} | {100 * sh.get('find_support_planes', 0):.0f} % | "
+            f"{100 * sh.get('support_tests', 0):.0f} % | {100 * sh.get('_classify', 0):.0f} % |"
+        )
+    if args.source is not None:
+        ratio = statistics.median(calls["before"]) / statistics.median(calls["this checkout"])
+        same = "the same" if found["before"] == found["this checkout"] else "DIFFERENT"
+        lines += ["", f"speed-up before / after: {ratio:.2f}× · detections per frame: {same}"]
+    emit(lines, args.out)
+
+
+if __name__ == "__main__":
+    main()
