@@ -238,8 +238,14 @@ def support_free_segments(
         margin_m=s.margin_m,
     )
     background = [p for p in supports if p.is_support]  # a small plane is an object's own face: kept
-    on_rect, plane_pixels = _support_pixels(points, valid, background, s)
-    keep = valid & ~on_rect
+    flat = points.reshape(-1, 3).astype(np.float32)
+    on_rect = np.zeros(len(flat), dtype=bool)
+    on_planes = []  # each support's infinite plane, for the coplanarity test below
+    for support in background:  # on a support, inside its rectangle: removed
+        on_plane, inside = support_tests(flat, support, distance_m=s.distance_m, margin_m=s.margin_m)
+        on_rect |= on_plane & inside
+        on_planes.append(on_plane)
+    keep = valid & ~on_rect.reshape(valid.shape)
     z = np.where(valid, points[..., 2], 0.0)
     keep &= ~(depth_edges(z, s.depth_jump) if s.cut_both_sides else far_side_edges(z, s.depth_jump))
     if extra_edges is not None:
@@ -250,35 +256,12 @@ def support_free_segments(
     area = np.maximum(stats[:, cv2.CC_STAT_AREA], 1)
     coplanar = np.zeros(n)
     flat_labels = labels.ravel()
-    for on_plane in plane_pixels:  # a pixel some support removed has label 0, which is not a region
+    for on_plane in on_planes:
         coplanar = np.maximum(coplanar, np.bincount(flat_labels[on_plane], minlength=n) / area)
     min_area = s.min_area_px * valid.size / (640 * 480)
     good = (stats[:, cv2.CC_STAT_AREA] >= min_area) & (coplanar <= s.max_coplanar_fraction)
     kept = [int(k) for k in np.flatnonzero(good[1:]) + 1]
     return Segments(labels, kept, stats, coplanar, points, background)
-
-
-def _support_pixels(
-    points: np.ndarray, valid: np.ndarray, supports: list[PlaneSupport], s: SegmentSettings
-) -> tuple[np.ndarray, list[np.ndarray]]:
-    """(H, W) bool: the valid pixels on a support inside its rectangle; and, per support, the flat
-    indices of the pixels on its infinite plane among those not removed before it.
-
-    The tests run on the valid pixels in float32, and once a support has removed a good share of
-    them (the floor: about half), on the rest only.
-    """
-    idx = np.flatnonzero(valid.ravel())
-    pts = points.reshape(-1, 3)[idx].astype(np.float32)
-    removed = np.zeros(valid.size, dtype=bool)
-    plane_pixels = []
-    for support in supports:
-        on_plane, inside = support_tests(pts, support, distance_m=s.distance_m, margin_m=s.margin_m)
-        plane_pixels.append(idx[on_plane])
-        gone = on_plane & inside
-        removed[idx[gone]] = True
-        if gone.sum() > len(gone) // 4:  # compacting costs about one test: worth it past a quarter
-            idx, pts = idx[~gone], pts[~gone]
-    return removed.reshape(valid.shape), plane_pixels
 
 
 def block_mean_point_map(points: np.ndarray, valid: np.ndarray, block_px: int) -> tuple[np.ndarray, np.ndarray]:
