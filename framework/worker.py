@@ -117,12 +117,13 @@ def _child_main(
 ) -> None:
     from threadpoolctl import threadpool_limits
 
-    # one BLAS thread per worker: the workers are the parallelism, and on this code's small
-    # matrices a second BLAS thread doubled the CPU of a frame without making it faster
-    threadpool_limits(limits=1, user_api="blas")
     registry = registry_factory()
     pipe = load_pipeline(config, registry=registry)
     pipe.warm_up(models)  # libraries and per-model caches: not the first frame's time
+    # one BLAS thread per worker: the workers are the parallelism, and on this code's small
+    # matrices a second BLAS thread doubled the CPU of a frame without making it faster. After
+    # the warm-up, so that it covers every BLAS loaded (numpy's, scipy's, ...).
+    threadpool_limits(limits=1, user_api="blas")
     registry.pm.register(_NodeReporter(conn), name="posekit-worker-reporter")
     limit_memory(memory_bytes)  # after the imports: the cap is for the frames
     conn.send(("ready", None))

@@ -168,7 +168,9 @@ def support_rectangle(point_map: np.ndarray, mask: np.ndarray) -> tuple[np.ndarr
     if n <= 1:
         return np.eye(3)[:2], np.zeros(2), np.zeros(2)
     largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    pts = point_map[labels == largest]
+    x, y, w, h = (int(v) for v in stats[largest, :4])
+    box = (slice(y, y + h), slice(x, x + w))  # the same points in the same order, gathered from the box
+    pts = point_map[box][labels[box] == largest]
     if len(pts) < 3:
         return np.eye(3)[:2], np.zeros(2), np.zeros(2)
     centred = pts - pts.mean(axis=0)
