@@ -18,6 +18,7 @@ from typing import Any
 
 _LOCK = threading.Lock()
 _DEFERRED: list[str] = []  # names bound by lazy_module, in order
+_WARMED = 0  # how many of them warm() has run
 
 
 def lazy_module(name: str) -> ModuleType:
@@ -51,13 +52,16 @@ def lazy_module(name: str) -> ModuleType:
 def warm() -> list[str]:
     """Run the code of every module bound by :func:`lazy_module` now; returns their names.
 
-    A worker calls this before its first frame, so that the first frame's time is not the imports'.
+    Python 3.11's LazyLoader is not safe when two threads touch a module for the first time
+    together, so the runner calls this (under the lock, cheap once done) before each frame, and a
+    worker before its first frame, so that the first frame's time is not the imports'.
     """
+    global _WARMED
     with _LOCK:
-        names = list(_DEFERRED)
-    for name in names:
-        sys.modules[name].__dict__  # noqa: B018  (any attribute read runs a deferred module's code)
-    return names
+        for name in _DEFERRED[_WARMED:]:
+            sys.modules[name].__dict__  # noqa: B018  (any attribute read runs a deferred module's code)
+        _WARMED = len(_DEFERRED)
+        return list(_DEFERRED)
 
 
 _PLOTLY_DRAWING = "open3d.visualization.draw_plotly"

@@ -19,6 +19,7 @@ import numpy as np
 
 from posekit.config import PipelineSpec, validate_pipeline
 from posekit.errors import PosekitError
+from posekit.lazy import warm as warm_deferred_imports
 from posekit.registry import Registry, get_registry
 from posekit.stages import Models, Selector, Stage
 from posekit.types import Detection, Frame, FrameId, Grasp, PoseHypothesis
@@ -129,9 +130,9 @@ class Pipeline:
         trimesh; open3d) and each node's :meth:`Stage.warm_up`. Returns ``{node: error}`` for the
         nodes whose warm-up failed; their first frame reports the same failure where it belongs.
         """
-        from posekit.lazy import open3d, warm
+        from posekit.lazy import open3d
 
-        warm()
+        warm_deferred_imports()
         open3d()
         failed = {}
         for node_name, stage in self.nodes.items():
@@ -143,6 +144,7 @@ class Pipeline:
 
     def __call__(self, frame: Frame, models: Models) -> FrameResult:
         """Run every node on ``frame``; never raises for a node's failure."""
+        warm_deferred_imports()  # posekit.lazy: loaded before any node, and never by two threads at once
         result = FrameResult(frame_id=frame.frame_id, pipeline=self.name, base_from_cam=frame.base_from_cam)
         hook = self.registry.hook
         frame_no_gt = frame.without_gt()

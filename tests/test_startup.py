@@ -88,3 +88,19 @@ def test_warm_runs_every_deferred_module():
 def _assert_prints_ok(code: str) -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "ok", out.stderr
+
+
+def test_a_pipeline_call_runs_the_deferred_imports_first():
+    code = (
+        "import sys\n"
+        "sys.path.insert(0, 'tests')\n"
+        "import posekit.geometry.render  # binds cv2 lazily\n"
+        "from toy import box_frame, make_registry\n"
+        "from posekit.runner import load_pipeline\n"
+        "assert type(sys.modules['cv2']).__name__ == '_LazyModule'\n"
+        "config = {'name': 'toy', 'nodes': {'detect': {'uses': 'detectors.blob'}}}\n"
+        "load_pipeline(config, registry=make_registry())(box_frame(), {})\n"
+        "assert type(sys.modules['cv2']).__name__ == 'module', 'a frame ran before the deferred imports'\n"
+        "print('ok')"
+    )
+    _assert_prints_ok(code)
