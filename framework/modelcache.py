@@ -13,6 +13,7 @@ import hashlib
 import json
 import os
 import threading
+import weakref
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -22,7 +23,7 @@ import numpy as np
 
 from posekit.types import ObjectModel
 
-__all__ = ["TrainedModelCache", "default_cache_dir", "model_content_hash"]
+__all__ = ["TrainedModelCache", "default_cache_dir", "model_content_hash", "model_key"]
 
 T = TypeVar("T")
 
@@ -41,6 +42,19 @@ def model_content_hash(model: ObjectModel) -> str:
         h.update(np.ascontiguousarray(sym, dtype=np.float64).tobytes())
     h.update(json.dumps(model.annotations, sort_keys=True, default=_jsonable).encode())
     return h.hexdigest()[:16]
+
+
+_KEYS: weakref.WeakKeyDictionary[ObjectModel, str] = weakref.WeakKeyDictionary()
+
+
+def model_key(model: ObjectModel) -> str:
+    """:func:`model_content_hash`, computed once per model object: a cache key that, unlike
+    ``id(model)``, two models with the same content share and a new model never inherits from a
+    collected one (models are not changed in place)."""
+    key = _KEYS.get(model)
+    if key is None:
+        key = _KEYS[model] = model_content_hash(model)
+    return key
 
 
 def _jsonable(value: Any) -> Any:

@@ -27,6 +27,7 @@ from posekit.errors import ConfigError, InputError
 from posekit.geometry.keypoints import CAM_FROM_LOOKING_DOWN
 from posekit.geometry.planes import fit_inverse_depth_plane, planar_frame
 from posekit.lazy import lazy_module
+from posekit.modelcache import model_key
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import CameraIntrinsics, Detection, Frame, ObjectModel
 
@@ -420,7 +421,7 @@ class TemplateMatchDetector(Detector):
         refs = model.annotations.get("reference_images") or []
         if path is None and refs:
             path = refs[0]
-        key = ("full", id(model), model.obj_id, intr.fx, intr.fy, scale_idx, path)
+        key = ("full", model_key(model), model.obj_id, intr.fx, intr.fy, scale_idx, path)
         cached = self._bases.get(key)
         if cached is not None:
             return cached
@@ -437,7 +438,12 @@ class TemplateMatchDetector(Detector):
             full = render_top_view(model, intr.fx, intr.fy, p.render_distance_m / ratio, p.supersample)
         self._bases[key] = full
         centroid, axis, l1, l2 = image_moments(full.image, binary=False)
-        self._moments[(id(model), model.obj_id, intr.fx, intr.fy, scale_idx)] = (centroid - full.center, axis, l1, l2)
+        self._moments[(model_key(model), model.obj_id, intr.fx, intr.fy, scale_idx)] = (
+            centroid - full.center,
+            axis,
+            l1,
+            l2,
+        )
         return full
 
     def _full_moments(
@@ -445,11 +451,11 @@ class TemplateMatchDetector(Detector):
     ) -> tuple[np.ndarray, float, float, float]:
         """Centroid offset from the centre (2,), major-axis image angle, λ₁, λ₂ (px²) of the full template."""
         self._full(model, intr, scale_idx)
-        return self._moments[(id(model), model.obj_id, intr.fx, intr.fy, scale_idx)]
+        return self._moments[(model_key(model), model.obj_id, intr.fx, intr.fy, scale_idx)]
 
     def _base(self, model: ObjectModel, intr: CameraIntrinsics, level: int, scale_idx: int) -> Template:
         """The unrotated template at resolution ``level`` (area-averaged from the full one)."""
-        key = ("level", id(model), model.obj_id, intr.fx, intr.fy, level, scale_idx)
+        key = ("level", model_key(model), model.obj_id, intr.fx, intr.fy, level, scale_idx)
         cached = self._bases.get(key)
         if cached is None:
             full = self._full(model, intr, scale_idx)
@@ -470,7 +476,7 @@ class TemplateMatchDetector(Detector):
         """The template at resolution ``level``, distance level ``scale_idx``, foreshortening level
         ``squeeze`` and angle ``k · step_deg`` (cached)."""
         p = self.params
-        key = (id(model), model.obj_id, intr.fx, intr.fy, level, scale_idx, squeeze, step_deg, k)
+        key = (model_key(model), model.obj_id, intr.fx, intr.fy, level, scale_idx, squeeze, step_deg, k)
         cached = self._rotated.get(key)
         if cached is None:
             if len(self._rotated) > 50_000:
