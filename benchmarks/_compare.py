@@ -28,6 +28,13 @@ def source_env(source: Path | None, bytecode: bool) -> dict[str, str]:
     return env
 
 
+def sources(before: Path | None) -> dict[str, dict[str, str]]:
+    """The environments to measure, in round order: ``"before"`` (``--source``, when given), then
+    ``"this checkout"``; both with bytecode on, as a user's install."""
+    envs = {"this checkout": source_env(None, bytecode=True)}
+    return envs if before is None else {"before": source_env(before, bytecode=True), **envs}
+
+
 def emit(lines: list[str], out: Path | None) -> None:
     """Print the table and, with ``out``, write it there too (Markdown)."""
     text = "\n".join(lines)

@@ -14,14 +14,12 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 import textwrap
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _compare import ROOT, emit, run_child, source_env
+from _compare import ROOT, emit, run_child
+from _compare import sources as measured_sources
 
 GOAL_MS = 5.0
 
@@ -63,9 +61,7 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="posekit-bench-analytic-"))
     root = generate("brake-plates", tmp / "brake-plates", scenes=1, frames=args.frames, seed=3, objects=1)
     pipeline = str(ROOT / "pipelines" / "paper002_analytic.yaml")
-    sources = {"this checkout": source_env(None, bytecode=True)}
-    if args.source is not None:
-        sources = {"before": source_env(args.source, bytecode=True), **sources}
+    sources = measured_sources(args.source)
     runs: dict[str, list[dict]] = {s: [] for s in sources}
     for _ in range(args.rounds):
         for name, env in sources.items():

@@ -14,15 +14,12 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 import textwrap
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _compare import emit, run_child, source_env  # noqa: E402
+from _compare import emit, run_child
+from _compare import sources as measured_sources
 
 GOAL_MS = 30.0
 
@@ -80,9 +77,7 @@ def main() -> None:
 
     tmp = Path(tempfile.mkdtemp(prefix="posekit-bench-depth-clusters-"))
     root = generate("retail-fallen", tmp / "retailfallen", scenes=1, frames=args.frames, seed=0)
-    sources = {"this checkout": source_env(None, bytecode=True)}
-    if args.source is not None:
-        sources = {"before": source_env(args.source, bytecode=True), **sources}
+    sources = measured_sources(args.source)
     calls: dict[str, list[float]] = {s: [] for s in sources}
     rounds: dict[str, list[float]] = {s: [] for s in sources}
     found: dict[str, list[int]] = {}

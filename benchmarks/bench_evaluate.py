@@ -26,10 +26,8 @@ import tempfile
 import textwrap
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _compare import emit, run_child, source_env  # noqa: E402
+from _compare import ROOT, emit, run_child
+from _compare import sources as measured_sources
 
 PIPELINE = """\
 name: trivial_oracle
@@ -42,14 +40,15 @@ nodes:
 #: Run in the child: evaluate the records as posekit bench does; print CPU seconds and the metrics.
 CHILD = textwrap.dedent(
     """
-    import json, sys, time, cProfile, pstats, io
+    import json, sys, time, cProfile, pstats
+    from pathlib import Path
     from posekit.datasets.bop import BopDataset
     from posekit.harness.bench import read_records, _records_to_results
     from posekit.harness.evaluate import evaluate_pipeline, load_eval_images
     root, pred, profile = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
     dataset = BopDataset(root)
     models = dataset.models()
-    records = _records_to_results(read_records(__import__("pathlib").Path(pred)))
+    records = _records_to_results(read_records(Path(pred)))
     prof = cProfile.Profile() if profile else None
     t0 = time.process_time()
     if prof: prof.enable()
@@ -103,9 +102,7 @@ def main() -> None:
     run_bench([tmp / "trivial_oracle.yaml"], dataset_root=root, out_dir=tmp / "bench", evaluate=False)
     pred = tmp / "bench" / "trivial_oracle" / "predictions.jsonl"
 
-    sources = {"this checkout": source_env(None, bytecode=True)}
-    if args.source is not None:
-        sources = {"before": source_env(args.source, bytecode=True), **sources}
+    sources = measured_sources(args.source)
     runs: dict[str, list[dict]] = {name: [] for name in sources}
     cli: dict[str, list[float]] = {name: [] for name in sources}
     csv = next((tmp / "bench" / "trivial_oracle").glob("*.csv"))

@@ -23,15 +23,12 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 import textwrap
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _compare import emit, run_child, source_env  # noqa: E402
+from _compare import ROOT, emit, run_child
+from _compare import sources as measured_sources
 
 CHILD = textwrap.dedent(
     """
@@ -88,9 +85,7 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="posekit-bench-workers-"))
     root = generate("retail-fallen", tmp / "retailfallen", scenes=args.scenes, frames=args.frames, seed=0)
     pipeline = ROOT / "pipelines" / f"{args.pipeline}.yaml"
-    sources = {"this checkout": source_env(None, bytecode=True)}
-    if args.source is not None:
-        sources = {"before": source_env(args.source, bytecode=True), **sources}
+    sources = measured_sources(args.source)
     first_ratio: dict[str, list[float]] = {s: [] for s in sources}
     scaling: dict[str, list[float]] = {s: [] for s in sources}
     steady: dict[str, list[float]] = {s: [] for s in sources}

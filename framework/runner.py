@@ -19,6 +19,7 @@ import numpy as np
 
 from posekit.config import PipelineSpec, validate_pipeline
 from posekit.errors import PosekitError
+from posekit.lazy import open3d
 from posekit.lazy import warm as warm_deferred_imports
 from posekit.registry import Registry, get_registry
 from posekit.stages import Models, Selector, Stage
@@ -130,8 +131,6 @@ class Pipeline:
         trimesh; open3d) and each node's :meth:`Stage.warm_up`. Returns ``{node: error}`` for the
         nodes whose warm-up failed; their first frame reports the same failure where it belongs.
         """
-        from posekit.lazy import open3d
-
         warm_deferred_imports()
         open3d()
         failed = {}

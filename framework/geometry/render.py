@@ -21,7 +21,7 @@ import numpy as np
 
 from posekit.errors import InputError
 from posekit.geometry.camera import _intrinsics_key, _rays_cached, pixel_rays
-from posekit.lazy import lazy_module
+from posekit.lazy import lazy_module, open3d
 from posekit.types import CameraIntrinsics, ObjectModel, check_rigid
 
 cv2 = lazy_module("cv2")
@@ -38,13 +38,6 @@ __all__ = [
 
 _INVALID = np.uint32(0xFFFFFFFF)
 _MAX_RAYS_PER_CAST = 4_000_000
-
-
-def _o3d() -> Any:
-    """open3d, imported on first use (posekit.lazy.open3d: without its plotly helpers)."""
-    from posekit.lazy import open3d
-
-    return open3d()
 
 
 @dataclass(frozen=True, eq=False)
@@ -135,7 +128,7 @@ def _check_mesh(name: str, vertices: Any, faces: Any) -> tuple[np.ndarray, np.nd
 
 
 def _build_scene(vertices: np.ndarray, faces: np.ndarray) -> Any:
-    o3d = _o3d()
+    o3d = open3d()
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
         o3d.core.Tensor.from_numpy(np.ascontiguousarray(vertices, dtype=np.float32)),
@@ -153,7 +146,7 @@ def _cast(
         t (...) float32 (inf = miss), prim ids (...) int64 (-1 = miss) or None, face normals (..., 3)
         float32 in the scene frame or None, barycentric uvs (..., 2) float32 or None.
     """
-    o3d = _o3d()
+    o3d = open3d()
     shape = rays.shape[:-1]
     flat = np.ascontiguousarray(rays.reshape(-1, 6), dtype=np.float32)
     ts, prims, norms, uvs = [], [], [], []
@@ -288,7 +281,7 @@ class ModelRenderer:
 
     def warm(self, models: Sequence[ObjectModel]) -> None:
         """Build (and keep) the scenes of ``models`` now rather than on first use."""
-        o3d = _o3d()
+        o3d = open3d()
         probe = o3d.core.Tensor.from_numpy(np.zeros((1, 6), dtype=np.float32))
         for model in models:
             self._model_scene(model).scene.cast_rays(probe)  # forces the BVH build

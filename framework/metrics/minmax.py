@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from posekit.metrics.model_cache import cached_for_points
+from posekit.metrics.points_cache import cached_for_points
 
 __all__ = ["extreme_points", "min_over_symmetries"]
 

@@ -30,7 +30,7 @@ from scipy.spatial.transform import Rotation
 
 from posekit.errors import InputError
 from posekit.metrics.minmax import extreme_points, min_over_symmetries
-from posekit.metrics.model_cache import cached_for_points
+from posekit.metrics.points_cache import cached_for_points
 
 if TYPE_CHECKING:
     from posekit.types import CameraIntrinsics, ObjectModel

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from posekit.geometry.render import ModelRenderer
+from posekit.lazy import open3d
 from posekit.registration.association import LevelSamples, pixel_indices
 from posekit.types import CameraIntrinsics, ObjectModel
 
@@ -31,8 +32,6 @@ class _OcclusionScenes:
         with self._lock:
             scene = self._cache.get(model)
             if scene is None:
-                from posekit.lazy import open3d
-
                 o3d = open3d()
 
                 scene = o3d.t.geometry.RaycastingScene()
@@ -76,8 +75,6 @@ def zbuffer_visibility(model: ObjectModel, poses: np.ndarray, samples: LevelSamp
     to_eye = eye[a_idx] - samples.points[n_idx]  # (K, 3)
     to_eye /= np.sqrt(np.einsum("ki,ki->k", to_eye, to_eye))[:, None]
     rays[:, 3:] = to_eye
-    from posekit.lazy import open3d
-
     o3d = open3d()
 
     hidden = _occlusion_scenes.get(model).test_occlusions(o3d.core.Tensor.from_numpy(rays), tnear=tol).numpy()

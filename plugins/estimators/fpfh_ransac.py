@@ -30,6 +30,7 @@ import numpy as np
 from pydantic import Field
 
 from posekit.geometry.se3 import invert
+from posekit.lazy import open3d
 from posekit.modelcache import TrainedModelCache
 from posekit.registration import ProjectiveIcpSettings, diagnostics_from, score_poses, with_iterations
 from posekit.registration.clouds import MIN_CLOUD_POINTS, detection_region, model_cloud, model_samples, scene_cloud
@@ -116,22 +117,15 @@ class ModelFeatures:
         return cls(*(np.asarray(arrays[k], dtype=np.float64) for k in fields), voxel_m=float(arrays["voxel_m"]))
 
 
-def _o3d() -> Any:
-    """open3d, imported on first use (posekit.lazy.open3d: without its plotly helpers)."""
-    from posekit.lazy import open3d
-
-    return open3d()
-
-
 def _cloud(points: np.ndarray, normals: np.ndarray) -> Any:
-    o3d = _o3d()
+    o3d = open3d()
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points)))
     cloud.normals = o3d.utility.Vector3dVector(np.ascontiguousarray(normals))
     return cloud
 
 
 def _fpfh(cloud: Any, radius_m: float, max_nn: int) -> Any:
-    o3d = _o3d()
+    o3d = open3d()
     search = o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=max_nn)
     return o3d.pipelines.registration.compute_fpfh_feature(cloud, search)
 
@@ -231,7 +225,7 @@ class FpfhRansacEstimator(Estimator):
     ) -> list[tuple[np.ndarray, Any, Any]]:
         """(cam_from_obj, RANSAC result, ICP result or None) of each seeded run that found a match."""
         p: FpfhRansacParams = self.params  # type: ignore[assignment]
-        o3d = _o3d()
+        o3d = open3d()
         scene = _cloud(points, normals)
         scene_features = _fpfh(scene, p.feature_radius_voxels * trained.voxel_m, p.feature_max_nn)
         model = _cloud(trained.points, trained.normals)
@@ -254,7 +248,7 @@ class FpfhRansacEstimator(Estimator):
     def _global(self, scene_pair: tuple[Any, Any], model_pair: tuple[Any, Any], voxel: float) -> tuple[np.ndarray, Any]:
         """RANSAC on FPFH matches between the (cloud, features) of the scene and the model: (cam_from_obj, result)."""
         p: FpfhRansacParams = self.params  # type: ignore[assignment]
-        reg = _o3d().pipelines.registration
+        reg = open3d().pipelines.registration
         (scene, scene_features), (model, model_features) = scene_pair, model_pair
         distance = p.ransac_distance_voxels * voxel
         checkers = [
@@ -282,7 +276,7 @@ class FpfhRansacEstimator(Estimator):
         p: FpfhRansacParams = self.params  # type: ignore[assignment]
         if p.icp_iterations == 0:
             return cam_from_obj, None
-        o3d = _o3d()
+        o3d = open3d()
         reg = o3d.pipelines.registration
         source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points)))
         target = _cloud(trained.samples, trained.sample_normals)

@@ -15,6 +15,7 @@ import numpy as np
 from pydantic import Field
 
 from posekit.geometry.se3 import invert
+from posekit.lazy import open3d
 from posekit.registration import (
     ModelSampleCache,
     ProjectiveIcpSettings,
@@ -47,13 +48,6 @@ class Open3dIcpParams(StageParams, RegionSettings):
     )
 
 
-def _o3d() -> Any:
-    """open3d, imported on first use (posekit.lazy.open3d: without its plotly helpers)."""
-    from posekit.lazy import open3d
-
-    return open3d()
-
-
 class Open3dICP(Refiner):
     """Open3D point-to-plane ICP (or colored ICP) of the detection region to sampled model points.
 
@@ -76,7 +70,7 @@ class Open3dICP(Refiner):
         """The model's sample cloud (object frame) with normals, and colours when ``color``."""
         cache = self._targets.setdefault(model, {})
         if color not in cache:
-            o3d = _o3d()
+            o3d = open3d()
             pts, nrm = self._samples.get(model)
             cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(pts)))
             cloud.normals = o3d.utility.Vector3dVector(np.array(nrm))
@@ -95,7 +89,7 @@ class Open3dICP(Refiner):
         return reg.registration_icp(source, target, p.max_correspondence_m, init, est, criteria)
 
     def refine(self, *, frame: Frame, hypotheses: list[PoseHypothesis], models: Models) -> list[PoseHypothesis]:
-        o3d = _o3d()
+        o3d = open3d()
         reg = o3d.pipelines.registration
         p: Open3dIcpParams = self.params  # type: ignore[assignment]
         criteria = reg.ICPConvergenceCriteria(

@@ -10,7 +10,7 @@ import numpy as np
 
 from posekit.datasets.models.surface import _face_areas, _triangles, sample_points, surface_centroid
 from posekit.errors import InputError
-from posekit.lazy import lazy_module
+from posekit.lazy import lazy_module, open3d
 from posekit.types import ObjectModel
 
 spatial = lazy_module("scipy.spatial")
@@ -63,8 +63,6 @@ class _SymmetryTest:
     """Measures how far a transform moves the surface off itself (point-to-mesh distances)."""
 
     def __init__(self, model: ObjectModel, n_samples: int, seed: int) -> None:
-        from posekit.lazy import open3d
-
         o3d: Any = open3d()  # its stubs lack the numpy constructors of Tensor
         points, _ = sample_points(model, n_samples, np.random.default_rng(seed))
         verts = model.vertices

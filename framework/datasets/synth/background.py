@@ -11,6 +11,7 @@ import numpy as np
 from posekit.datasets.synth.camera import _ray_tables
 from posekit.datasets.synth.scene import Surface
 from posekit.datasets.textures import Texture, make_texture
+from posekit.lazy import open3d
 from posekit.types import CameraIntrinsics
 
 _RASTER_MAX_FACES = 512  # larger backgrounds go through Embree (the rasteriser loops over faces)
@@ -137,8 +138,6 @@ class _Background:
     def scene(self) -> Any:
         """The world-frame Open3D ``RaycastingScene`` of the triangles (built on first use), or None."""
         if self._scene is None and len(self.faces):
-            from posekit.lazy import open3d
-
             o3d = open3d()
 
             self._scene = o3d.t.geometry.RaycastingScene()
@@ -162,8 +161,6 @@ class _Background:
         if intr.distortion is None and len(self.faces) <= _RASTER_MAX_FACES:
             verts_cam = (self.vertices - world_from_cam[:3, 3]) @ world_from_cam[:3, :3]
             return _raster_triangles(verts_cam, self.faces, intr)
-        from posekit.lazy import open3d
-
         o3d = open3d()
 
         rays = np.empty((n, 6), dtype=np.float32)

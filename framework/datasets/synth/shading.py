@@ -11,7 +11,7 @@ from posekit.datasets.synth.camera import _ray_tables
 from posekit.datasets.synth.scene import Placement
 from posekit.datasets.synth.state import _SKY, _Maps, _SceneState
 from posekit.datasets.textures import Light, blinn_phong
-from posekit.lazy import lazy_module
+from posekit.lazy import lazy_module, open3d
 from posekit.types import CameraIntrinsics
 
 cv2 = lazy_module("cv2")
@@ -19,8 +19,6 @@ cv2 = lazy_module("cv2")
 
 def _world_scene(vertices: np.ndarray, faces: np.ndarray, places: Sequence[Placement]) -> Any:
     """A world-frame ``RaycastingScene`` of some background triangles and placed models (None if empty)."""
-    from posekit.lazy import open3d
-
     o3d = open3d()
 
     verts = [np.asarray(vertices, dtype=np.float64).reshape(-1, 3)]
@@ -101,8 +99,6 @@ def cast_shadow(
     Shadow rays leave every other pixel's surface point (lifted off it along the normal) towards
     the light; the static scene's BVH is built once per scene, the frame's extra placements' per frame.
     """
-    from posekit.lazy import open3d
-
     o3d = open3d()
 
     static_ids = {id(p) for p in state.layout.placements}
