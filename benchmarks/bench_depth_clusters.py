@@ -3,11 +3,12 @@
     .venv/bin/python benchmarks/bench_depth_clusters.py [--frames 8] [--rounds 5] [--source OLD_CHECKOUT]
 
 Eight rendered ``retail-fallen`` frames (seed 0, 640×480, 5 objects on the floor). Each round
-runs, in a fresh process per source, every frame three times after one warm-up pass, with one
-BLAS thread as in a bench worker, and records the CPU time of each ``detect`` call. The rounds
-alternate between the sources so that the machine's load hits both alike. Reported: the median
-over all calls, the median of the per-round medians' spread, the detections per frame (the two
-sources must agree on them) and the share of the main steps (cProfile, one extra run).
+runs, in a fresh process per source, every frame three times after one warm-up pass, set up as
+the source's bench workers are (``posekit.worker.tune_worker_process`` where it has one, else one
+BLAS thread), and records the CPU time of each ``detect`` call. The rounds alternate between the
+sources so that the machine's load hits both alike. Reported: the median over all calls, the
+median of the per-round medians' spread, the detections per frame (the two sources must agree on
+them) and the share of the main steps (cProfile, one extra run).
 """
 
 from __future__ import annotations
@@ -35,7 +36,12 @@ CHILD = textwrap.dedent(
     frames = [ds.frame(k).without_gt() for k in list(ds.keys())[:n_frames]]
     det = get_registry().build("detectors.depth_clusters")
     found = [len(det.detect(frame=f, models=models)) for f in frames]
-    threadpool_limits(1, "blas")  # after the warm-up pass, once every BLAS is loaded (as a bench worker)
+    try:  # after the warm-up pass, as a bench worker of this source pins its threads
+        from posekit.worker import tune_worker_process
+    except ImportError:  # a source from before it: its workers pinned BLAS only
+        threadpool_limits(1, "blas")
+    else:
+        tune_worker_process()
     if profile:
         prof = cProfile.Profile()
         prof.enable()

@@ -19,6 +19,7 @@ from typing import Any
 
 from posekit.errors import DatasetError, InputError
 from posekit.hookspecs import hookimpl
+from posekit.process import keep_freed_memory
 from posekit.registry import Registry, get_registry
 from posekit.runner import FrameResult, Pipeline, load_pipeline
 from posekit.stages import Models
@@ -32,6 +33,7 @@ __all__ = [
     "is_infrastructure_error",
     "limit_memory",
     "parse_memory",
+    "tune_worker_process",
 ]
 
 RegistryFactory = Callable[[], Registry]
@@ -107,6 +109,25 @@ def limit_memory(memory_bytes: int | None) -> None:
     resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
 
 
+def tune_worker_process() -> None:
+    """One BLAS and one OpenCV thread in this process, and an allocator that keeps freed arrays.
+
+    The workers are the parallelism: on this code's small matrices and images a second BLAS
+    thread doubled the CPU of a frame without making it faster, and OpenCV's pool added 8 ms of CPU
+    to a 36 ms ``depth_clusters`` frame. Call it after the warm-up, so that it covers every BLAS
+    loaded (numpy's, scipy's, ...). See :func:`keep_freed_memory` for the allocator.
+    """
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
+    keep_freed_memory()
+    try:
+        import cv2
+    except ImportError:  # a pipeline without OpenCV has no pool to pin
+        return
+    cv2.setNumThreads(1)
+
+
 def _child_main(
     conn: Connection,
     config: dict[str, Any],
@@ -115,15 +136,10 @@ def _child_main(
     memory_bytes: int | None = None,
     frame_source: FrameSource | None = None,
 ) -> None:
-    from threadpoolctl import threadpool_limits
-
     registry = registry_factory()
     pipe = load_pipeline(config, registry=registry)
     pipe.warm_up(models)  # libraries and per-model caches: not the first frame's time
-    # one BLAS thread per worker: the workers are the parallelism, and on this code's small
-    # matrices a second BLAS thread doubled the CPU of a frame without making it faster. After
-    # the warm-up, so that it covers every BLAS loaded (numpy's, scipy's, ...).
-    threadpool_limits(limits=1, user_api="blas")
+    tune_worker_process()
     registry.pm.register(_NodeReporter(conn), name="posekit-worker-reporter")
     limit_memory(memory_bytes)  # after the imports: the cap is for the frames
     conn.send(("ready", None))

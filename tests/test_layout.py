@@ -15,7 +15,7 @@ MAX_FUNCTION_LINES = 80
 
 #: Layer of each top-level part of ``posekit``: a module may import its own layer and those below.
 LAYERS = {
-    "errors": 0, "types": 0, "hookspecs": 0, "lazy": 0,
+    "errors": 0, "types": 0, "hookspecs": 0, "lazy": 0, "process": 0,
     "geometry": 1, "features": 1, "datasets": 1, "metrics": 1, "registration": 1, "learn": 1, "annotate": 1,
     "modelcache": 1,
     "stages": 2, "registry": 2, "config": 2, "testing": 2,

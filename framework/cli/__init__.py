@@ -22,6 +22,7 @@ from posekit.cli import (  # noqa: F401  (registers the commands)
 from posekit.cli.app import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, app, err_console, out_console
 from posekit.cli.runs import DEMO_PIPELINES, _print_metrics, _written, pipeline_path
 from posekit.errors import PosekitError
+from posekit.process import keep_freed_memory
 
 __all__ = [
     "DEMO_PIPELINES",
@@ -64,6 +65,7 @@ def _is_usage_error(err: BaseException, usage_types: tuple[type, ...]) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point mapping errors to exit codes (2: bad input/config or usage, 1: internal)."""
+    keep_freed_memory()  # image-sized temporaries are reused, not page-faulted in again per frame
     try:
         rc = app(args=argv, prog_name="posekit", standalone_mode=False)
     except PosekitError as err:

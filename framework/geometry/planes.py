@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from posekit.geometry.columns import column_mean
 from posekit.lazy import lazy_module
 from posekit.types import ObjectModel
 
@@ -72,10 +73,31 @@ def principal_directions(centred: np.ndarray) -> np.ndarray:
 
 def _refine_plane(points: np.ndarray) -> np.ndarray:
     """Least-squares plane (4,) of ``points: (N, 3)``, normal towards the camera (d > 0)."""
-    centroid = points.mean(axis=0)
+    centroid = column_mean(points)
     n = principal_directions(points - centroid)[-1]
     d = -n @ centroid
     return np.concatenate([n, [d]]) * (1.0 if d > 0 else -1.0)
+
+
+def _inlier_counts(points: np.ndarray, planes: np.ndarray, distance_m: float) -> np.ndarray:
+    """(K,) number of ``points: (M, 3)`` within ``distance_m`` of each of ``planes: (K, 4)``; 0 for a zero normal.
+
+    float32 and count_nonzero: the (M, K) distance matrix is most of a RANSAC round's cost.
+    """
+    planes32 = planes.astype(np.float32)
+    dist = points.astype(np.float32) @ planes32[:, :3].T
+    dist += planes32[:, 3]
+    np.abs(dist, out=dist)
+    counts = np.count_nonzero(dist < distance_m, axis=0)
+    counts[~planes[:, :3].any(axis=1)] = 0
+    return counts
+
+
+#: Preemptive scoring: every hypothesis is first scored on this share of the score points, and
+#: only the best ``_PREEMPT_KEEP`` of them (at least one) on all of them (Nistér's breadth-first
+#: preemption, ICCV 2003); a plane's count is always from all the score points.
+_PREEMPT_SHARE = 1 / 6
+_PREEMPT_KEEP = 0.1
 
 
 def _best_plane(
@@ -83,19 +105,18 @@ def _best_plane(
 ) -> tuple[np.ndarray, float]:
     """The best of ``iterations`` random triplet planes of ``points: (N, 3)`` and its estimated inlier count.
 
-    The hypotheses are scored at once on ``score_points`` random points (an (score_points, iterations)
-    distance matrix: preemptive RANSAC); the count is scaled back to all N points.
+    The hypotheses are scored at once on random points (a (points, hypotheses) distance matrix),
+    preemptively: all of them on a sixth of the ``score_points``, the best tenth on all of them. The
+    count is scaled back to all N points.
     """
     idx = rng.integers(0, len(points), size=(iterations, 3))
     cand = _plane_from_triplets(points[idx])
     subset = points[rng.choice(len(points), size=min(score_points, len(points)), replace=False)]
-    # float32 and count_nonzero: the (score_points, iterations) matrix is most of a plane's cost
-    cand32 = cand.astype(np.float32)
-    dist = subset.astype(np.float32) @ cand32[:, :3].T
-    dist += cand32[:, 3]
-    np.abs(dist, out=dist)
-    counts = np.count_nonzero(dist < distance_m, axis=0)
-    counts[np.linalg.norm(cand[:, :3], axis=1) == 0] = 0
+    keep = max(1, int(iterations * _PREEMPT_KEEP))
+    if keep < iterations:
+        first = _inlier_counts(subset[: max(3, int(len(subset) * _PREEMPT_SHARE))], cand, distance_m)
+        cand = cand[np.argsort(-first, kind="stable")[:keep]]
+    counts = _inlier_counts(subset, cand, distance_m)
     best = int(np.argmax(counts))
     return cand[best], float(counts[best] * len(points) / len(subset))
 
@@ -173,10 +194,9 @@ def support_rectangle(point_map: np.ndarray, mask: np.ndarray) -> tuple[np.ndarr
     pts = point_map[box][labels[box] == largest]
     if len(pts) < 3:
         return np.eye(3)[:2], np.zeros(2), np.zeros(2)
-    centred = pts - pts.mean(axis=0)
-    vt = principal_directions(centred[:: max(1, len(centred) // 4000)])
-    coords = pts @ vt[:2].T
-    lo, hi = coords.min(axis=0), coords.max(axis=0)
+    vt = principal_directions(pts[:: max(1, len(pts) // 4000)] - column_mean(pts))
+    coords = vt[:2] @ pts.T  # (2, N): reduced along contiguous rows
+    lo, hi = coords.min(axis=1), coords.max(axis=1)
     order = np.argsort(lo - hi)  # largest spread first
     return vt[:2][order], lo[order], hi[order]
 

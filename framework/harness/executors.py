@@ -23,7 +23,15 @@ from posekit.registry import get_registry
 from posekit.runner import FrameResult, Pipeline
 from posekit.stages import Models
 from posekit.types import Frame, FrameId
-from posekit.worker import TIMED_OUT, FrameSource, IsolatedPipeline, failed_result, limit_memory, replay_hooks
+from posekit.worker import (
+    TIMED_OUT,
+    FrameSource,
+    IsolatedPipeline,
+    failed_result,
+    limit_memory,
+    replay_hooks,
+    tune_worker_process,
+)
 
 __all__ = ["FrameSource", "LocalExecutor", "RayExecutor", "failed_result", "make_executor"]
 
@@ -120,6 +128,8 @@ class _RayPipelineActor:
 
         self.pipe = load_pipeline(config, registry=get_registry())
         self.models = models
+        self.pipe.warm_up(models)
+        tune_worker_process()
         limit_memory(memory_bytes)
 
     def run(self, frame: Frame) -> FrameResult:

@@ -13,6 +13,7 @@ import numpy as np
 from pydantic import Field
 
 from posekit.geometry.camera import depth_to_point_map
+from posekit.geometry.columns import column_mean
 from posekit.geometry.planes import principal_directions
 from posekit.geometry.segments import segment_settings, support_free_segments
 from posekit.stages import Detector, Models, StageParams
@@ -102,10 +103,9 @@ class DepthClusterDetector(Detector):
     ) -> Detection | None:
         """The detection of one cluster: its points (n, 3), colours (n, 3) or None, (H, W) mask and (4,) box."""
         p = self.params
-        centred = pts - pts.mean(axis=0)
-        vt = principal_directions(centred[:: max(1, len(centred) // 4000)])
-        proj = centred @ vt[:2].T
-        extents = proj.max(axis=0) - proj.min(axis=0)
+        vt = principal_directions(pts[:: max(1, len(pts) // 4000)] - column_mean(pts))
+        proj = vt[:2] @ pts.T  # (2, n): the extents are translation-free, so no centring
+        extents = proj.max(axis=1) - proj.min(axis=1)
         ids = sorted(models)
         costs = np.array([size_cost(extents, models[i].bbox_size) for i in ids])
         best = float(costs.min())
@@ -117,7 +117,7 @@ class DepthClusterDetector(Detector):
         if p.use_color and rgb is not None:
             colors = {i: _mean_color(models[i]) for i in tied}
             if all(c is not None for c in colors.values()):
-                seen = _chromaticity(rgb.astype(float).mean(axis=0))
+                seen = _chromaticity(column_mean(rgb.astype(float)))
                 dist = {i: float(np.linalg.norm(_chromaticity(colors[i]) - seen)) for i in tied}  # type: ignore[arg-type]
                 chosen = min(tied, key=dist.__getitem__)
                 color_distance = dist[chosen]

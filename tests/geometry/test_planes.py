@@ -94,3 +94,17 @@ def test_planar_frame_of_a_plate() -> None:
     assert geo.top_area_m2 == pytest.approx(0.02)
     assert geo.elongation == pytest.approx(2.0)
     assert planar_frame(model) is geo  # cached
+
+
+def test_preemptive_ransac_keeps_the_plane_and_counts_on_all_score_points() -> None:
+    from posekit.geometry.planes import _best_plane
+
+    rng = np.random.default_rng(5)
+    plane_pts = _plane_points(rng, 4000, np.array([0.2, -0.5, -1.0]), 0.9)
+    clutter = rng.uniform([-0.5, -0.5, 0.3], [0.5, 0.5, 1.5], (6000, 3))
+    points = np.concatenate([plane_pts, clutter])
+    plane, count = _best_plane(points, np.random.default_rng(0), distance_m=0.005, iterations=200, score_points=3000)
+    n = np.array([0.2, -0.5, -1.0]) / np.linalg.norm([0.2, -0.5, -1.0])
+    assert abs(abs(plane[:3] @ n) - 1.0) < 0.01
+    truth = np.count_nonzero(np.abs(points @ plane[:3] + plane[3]) < 0.005)
+    assert abs(count - truth) < 0.1 * truth  # estimated from 3000 of 10 000 points
