@@ -12,6 +12,20 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+#: Child-code prologue: set the process up as the measured source's bench workers are
+#: (``posekit.worker.tune_worker_process`` where it has one, else one BLAS thread).
+WORKER_SETUP = """
+def _as_bench_worker():
+    try:
+        from posekit.worker import tune_worker_process
+    except ImportError:
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(1, "blas")
+    else:
+        tune_worker_process()
+"""
+
+
 def source_env(source: Path | None, bytecode: bool) -> dict[str, str]:
     """The children's environment: bytecode on or off, and another checkout first on the path."""
     env = dict(os.environ)

@@ -5,7 +5,8 @@
 Rendered ``brake-plates`` frames (seed 3, one plate on the conveyor, 1280×720). Each round runs,
 in a fresh process per source, ten passes over the frames after one warm-up pass and reads the
 ``detect`` and ``pose`` node times the runner records (wall clock, input checks included, as
-``posekit bench`` reports them). Rounds alternate between the sources. Reported: the fastest
+``posekit bench`` reports them), set up as the source's bench workers are
+(``_compare.WORKER_SETUP``). Rounds alternate between the sources. Reported: the fastest
 and the median frame, and the median CPU of a whole pipeline call (grasp and runner included;
 OpenCV's own threads count here, so it can exceed the wall time).
 """
@@ -18,12 +19,12 @@ import tempfile
 import textwrap
 from pathlib import Path
 
-from _compare import ROOT, emit, run_child
+from _compare import ROOT, WORKER_SETUP, emit, run_child
 from _compare import sources as measured_sources
 
 GOAL_MS = 5.0
 
-CHILD = textwrap.dedent(
+CHILD = WORKER_SETUP + textwrap.dedent(
     """
     import json, sys, time
     from posekit.datasets.bop import BopDataset
@@ -35,6 +36,7 @@ CHILD = textwrap.dedent(
     pipe = load_pipeline(pipeline)
     for f in frames:
         pipe(f, models)
+    _as_bench_worker()  # after the warm-up pass, as in a bench worker
     wall, cpu, found = [], [], []
     for _ in range(10):
         for f in frames:

@@ -19,15 +19,14 @@ import tempfile
 import textwrap
 from pathlib import Path
 
-from _compare import emit, run_child
+from _compare import WORKER_SETUP, emit, run_child
 from _compare import sources as measured_sources
 
 GOAL_MS = 30.0
 
-CHILD = textwrap.dedent(
+CHILD = WORKER_SETUP + textwrap.dedent(
     """
     import json, sys, time, cProfile, pstats
-    from threadpoolctl import threadpool_limits
     from posekit.datasets.bop import BopDataset
     from posekit.registry import get_registry
     root, n_frames, profile = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "1"
@@ -36,12 +35,7 @@ CHILD = textwrap.dedent(
     frames = [ds.frame(k).without_gt() for k in list(ds.keys())[:n_frames]]
     det = get_registry().build("detectors.depth_clusters")
     found = [len(det.detect(frame=f, models=models)) for f in frames]
-    try:  # after the warm-up pass, as a bench worker of this source pins its threads
-        from posekit.worker import tune_worker_process
-    except ImportError:  # a source from before it: its workers pinned BLAS only
-        threadpool_limits(1, "blas")
-    else:
-        tune_worker_process()
+    _as_bench_worker()  # after the warm-up pass, as in a bench worker
     if profile:
         prof = cProfile.Profile()
         prof.enable()

@@ -10,7 +10,8 @@ depth noise (σ = 1 mm by default).
 
 The table shows, per object and base, the median over frames of the per-call time (each the
 median of ``--repeats`` calls; wall-clock, and the process CPU time, which other jobs on the shared
-cores inflate less), the ratio to the projective variant measured in the same process, and two
+cores inflate less; the process is set up as a bench worker unless ``--no-worker-setup``), the
+ratio to the projective variant measured in the same process, and two
 success rates: ADD-S < 0.1 × diameter, and te < 5 mm with re < 5° (for the object with a
 symmetry axis, re is the angle between the axes).
 """
@@ -35,6 +36,7 @@ from posekit.geometry.se3 import make_transform, random_rotations, rotation_angl
 from posekit.metrics.pose_errors import adi
 from posekit.plugins.refiners.multistart_icp import MultiStartICP
 from posekit.types import CameraIntrinsics, Detection, Frame, FrameId, ObjectModel, PoseHypothesis
+from posekit.worker import tune_worker_process
 
 INTR = CameraIntrinsics(fx=600.0, fy=600.0, cx=319.5, cy=239.5, width=640, height=480)
 BASES = ("refiners.projective_icp", "refiners.open3d_icp", "refiners.kiss_icp")
@@ -133,7 +135,12 @@ def main() -> None:
     parser.add_argument("--profile", action="store_true", help="cProfile the projective variant")
     parser.add_argument("--icp-params", type=json.loads, default={}, help="JSON params of the projective base")
     parser.add_argument("--multistart-params", type=json.loads, default={}, help="JSON params of the multi-start")
+    parser.add_argument(
+        "--no-worker-setup", action="store_true", help="skip the bench workers' thread and allocator set-up"
+    )
     args = parser.parse_args()
+    if not args.no_worker_setup:
+        tune_worker_process()  # as in a bench worker: one BLAS and OpenCV thread, freed arrays kept
 
     objects = [l_bracket(), box_handle(), cup()]
     rows = []
