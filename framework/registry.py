@@ -72,20 +72,29 @@ class MethodInfo:
             self.cls = cls
         return self.cls
 
-    def describe(self, *, schema: bool = True) -> dict[str, Any]:
-        """JSON-serialisable description with the params' defaults, and their JSON schema unless ``schema=False``."""
-        cls = self.load()
-        params_cls = cls.Params
-        described = {
+    def describe(self, *, schema: bool = True, params: bool = True) -> dict[str, Any]:
+        """JSON-serialisable description with the params' defaults, and their JSON schema unless ``schema=False``.
+
+        ``params=False`` leaves both out, and a built-in's class is then not imported (its
+        ``requires`` are registry.yaml's): the listing of ``posekit plugins`` at a third of the cost.
+        """
+        described: dict[str, Any] = {
             "name": self.name,
             "stage": self.stage,
             "paper": self.paper,
-            "requires": sorted(self.requires or cls.requires),
+            "requires": sorted(self.requires),
             "summary": self.summary,
             "distribution": self.distribution,
             "entry": self.entry,
-            "defaults": params_cls().model_dump(mode="json"),
         }
+        if self.cls is not None and not self.requires:  # a third-party class states its own
+            described["requires"] = sorted(self.cls.requires)
+        if not params:
+            return described
+        cls = self.load()
+        params_cls = cls.Params
+        described["requires"] = sorted(self.requires or cls.requires)
+        described["defaults"] = params_cls().model_dump(mode="json")
         if schema:
             described["params_schema"] = params_cls.model_json_schema()
         return described
@@ -311,10 +320,10 @@ class Registry:
     def hook(self) -> Any:
         return self.pm.hook
 
-    def describe(self, stage: str | None = None, *, schema: bool = True) -> list[dict[str, Any]]:
+    def describe(self, stage: str | None = None, *, schema: bool = True, params: bool = True) -> list[dict[str, Any]]:
         """Every method's :meth:`MethodInfo.describe`, in name order (``stage`` filters)."""
         with _collection_paused():
-            return [self.methods[n].describe(schema=schema) for n in self.names(stage)]
+            return [self.methods[n].describe(schema=schema, params=params) for n in self.names(stage)]
 
 
 @contextlib.contextmanager

@@ -104,3 +104,17 @@ def test_a_pipeline_call_runs_the_deferred_imports_first():
         "print('ok')"
     )
     _assert_prints_ok(code)
+
+
+def test_the_methods_table_imports_no_plugin_module():
+    code = (
+        "import contextlib, io, sys\n"
+        "from posekit.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()) as table:\n"
+        "    assert main(['plugins']) == 0\n"
+        "assert 'detectors.depth_clusters' in table.getvalue()\n"
+        "plugins = sorted(n for n in sys.modules if n.startswith('posekit.plugins.'))\n"
+        "assert not plugins, plugins\n"
+        "print('ok')"
+    )
+    _assert_prints_ok(code)

@@ -38,8 +38,10 @@ def plugins_cmd(
         if stage not in STAGE_KINDS:
             raise ConfigError(f"unknown stage {stage!r} (expected one of {', '.join(STAGE_KINDS)})", field="--stage")
     registry = _registry()
-    full = bool(names or params or as_json)  # the table alone needs no JSON schemas
-    methods = [registry.get(n).describe() for n in names] if names else registry.describe(stage, schema=full)
+    full = bool(names or params or as_json)  # the table alone needs neither params nor their schemas
+    methods = (
+        [registry.get(n).describe() for n in names] if names else registry.describe(stage, schema=full, params=full)
+    )
     if as_json:
         payload = {
             "methods": methods,
@@ -55,7 +57,7 @@ def plugins_cmd(
 
 
 def _print_methods(methods: list[dict]) -> None:
-    """One row per method, grouped by stage; the params are one count here (METHOD or --params shows them)."""
+    """One row per method, grouped by stage; the params are left to METHOD or --params (no class is imported)."""
     table = Table(title="posekit methods", show_lines=False, title_justify="left")
     table.add_column("name", no_wrap=True)
     table.add_column("paper", no_wrap=True)
@@ -69,7 +71,7 @@ def _print_methods(methods: list[dict]) -> None:
         origin = "" if m["distribution"] == "posekit" else f" [from {m['distribution']}]"
         table.add_row(
             m["name"], m["paper"] or "-", ", ".join(m["requires"]) or "-",
-            f"{m['summary']}{origin} ({len(m['defaults'])} params)",
+            f"{m['summary']}{origin}" + (f" ({len(m['defaults'])} params)" if "defaults" in m else ""),
         )  # fmt: skip
     out_console.print(table)
     out_console.print("params: posekit plugins METHOD (or --params)", highlight=False)
