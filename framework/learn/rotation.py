@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from posekit.errors import ConfigError
+from posekit.geometry.boxes import box_centre_px
 from posekit.geometry.camera import optical_axis_to_ray
 from posekit.geometry.se3 import project_to_rotation
 from posekit.lazy import lazy_module
@@ -40,7 +41,7 @@ def box_crop(
     Args:
         rgb: (H, W, 3) uint8 image.
         K: (3, 3) its camera matrix.
-        bbox_xyxy: (4,) box, px.
+        bbox_xyxy: (4,) pixel-edge box, px.
         size_px: crop side S.
         margin: crop side / the box's longest side (in the virtual view's scale).
 
@@ -48,8 +49,7 @@ def box_crop(
         ((S, S, 3) uint8 crop, (3, 3) ray rotation ``cam_from_virtual``).
     """
     x0, y0, x1, y1 = (float(v) for v in bbox_xyxy)
-    centre = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1)])
-    R_ray = ray_rotation(K, centre)
+    R_ray = ray_rotation(K, np.array(box_centre_px(bbox_xyxy)))
     f = 0.5 * (K[0, 0] + K[1, 1])
     f_virtual = f * size_px / (margin * max(x1 - x0, y1 - y0, 1.0))
     c = (size_px - 1) / 2.0

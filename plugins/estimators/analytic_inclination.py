@@ -20,6 +20,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from pydantic import Field
 
+from posekit.geometry.boxes import box_centre_px
 from posekit.geometry.camera import pixel_rays
 from posekit.geometry.keypoints import CAM_FROM_LOOKING_DOWN
 from posekit.geometry.planes import HeightPlane, PlanarFrame, fit_height_plane, planar_frame
@@ -184,8 +185,7 @@ def _center_pixel(det: Detection, roi: _Roi) -> np.ndarray:
     mom = cv2.moments(roi.mask, binaryImage=True)
     if mom["m00"] > 0:
         return np.array([mom["m10"] / mom["m00"] + roi.c0, mom["m01"] / mom["m00"] + roi.r0])
-    b = det.bbox_xyxy
-    return np.array([0.5 * (b[0] + b[2]) - 0.5, 0.5 * (b[1] + b[3]) - 0.5])
+    return np.array(box_centre_px(det.bbox_xyxy))
 
 
 def _window_depth(depth: np.ndarray, shape: tuple[int, int], center: np.ndarray, w: int) -> float | None:

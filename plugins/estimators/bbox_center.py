@@ -14,7 +14,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from posekit.geometry.boxes import box_centre_ray, box_depth, half_depth_extent
+from posekit.geometry.boxes import box_centre_px, box_centre_ray, box_depth, half_depth_extent
 from posekit.geometry.frames import gravity_in_camera
 from posekit.stages import Estimator, Models, StageParams
 from posekit.types import Detection, Frame, PoseDiagnostics, PoseHypothesis
@@ -76,7 +76,7 @@ class BBoxCenterEstimator(Estimator):
             if model is None:
                 continue
             x0, y0, x1, y1 = det.bbox_xyxy
-            u, v = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+            u, v = box_centre_px(det.bbox_xyxy)
             z, source = box_depth(depth, det.mask, u, v, p.window_px)
             if z is None:
                 continue

@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import Field
 
 from posekit.errors import ConfigError
-from posekit.geometry.boxes import box_centre_ray, box_depth, half_depth_extent
+from posekit.geometry.boxes import box_centre_px, box_centre_ray, box_depth, half_depth_extent
 from posekit.learn.rotation import RotationSession, box_crop, camera_rotation
 from posekit.registration import ModelSampleCache, RegionSettings, centroid_translation, scene_region_points
 from posekit.stages import Estimator, Models, StageParams
@@ -98,8 +98,7 @@ class RotationCNNEstimator(Estimator):
         """The hypothesis of rotation ``R`` (3, 3) at the detection (None without depth there)."""
         p = self.params
         model = models[det.obj_id]
-        x0, y0, x1, y1 = det.bbox_xyxy
-        u, v = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+        u, v = box_centre_px(det.bbox_xyxy)
         assert frame.depth is not None
         z, source = box_depth(frame.depth, det.mask, u, v, p.window_px)
         if z is None:
@@ -138,7 +137,6 @@ def _contract_model() -> Path:
     from posekit.testing.toy_models import contract_dir, write_rotation_folder
 
     scene = default_scene()
-    x0, y0, x1, y1 = scene.detections[0].bbox_xyxy
-    R_ray = ray_rotation(scene.frame.intrinsics.K, np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1)]))
+    R_ray = ray_rotation(scene.frame.intrinsics.K, np.array(box_centre_px(scene.detections[0].bbox_xyxy)))
     R_virtual = R_ray.T @ scene.poses[0].cam_from_obj[:3, :3]
     return write_rotation_folder(contract_dir("rotation"), rotations=R_virtual[None], classes=[("box", 1)])

@@ -13,17 +13,20 @@ import numpy as np
 from pydantic import Field
 
 from posekit.geometry.frames import gravity_in_camera, robot_in_camera
+from posekit.geometry.surface import surface_principal_axes
 from posekit.stages import Grasper, Models, ReachSettings, StageParams
 from posekit.types import Frame, Grasp, ObjectModel, PoseHypothesis
 
 __all__ = ["PrincipalAxisGrasper", "approach_candidates", "principal_axis", "widths_along"]
 
 
-def principal_axis(points_obj: np.ndarray) -> np.ndarray:
-    """(3,) unit first principal axis of ``points_obj: (N, 3)`` (sign: largest |component| positive)."""
-    centred = points_obj - points_obj.mean(axis=0)
-    _, vecs = np.linalg.eigh(centred.T @ centred)
-    axis = vecs[:, -1]
+def principal_axis(model: ObjectModel) -> np.ndarray:
+    """(3,) unit first principal axis of the model's surface, area-weighted (sign: largest |component| positive).
+
+    The surface's moments, not the vertices': the axis does not move when one end is tessellated
+    more finely (:func:`posekit.geometry.surface.surface_principal_axes`).
+    """
+    axis = surface_principal_axes(model.vertices, model.faces)[0][0]
     return axis * np.sign(axis[np.argmax(np.abs(axis))])
 
 
@@ -86,7 +89,7 @@ class PrincipalAxisGrasper(Grasper):
     def _plan_one(self, frame: Frame, pose: PoseHypothesis, model: ObjectModel) -> list[Grasp]:
         p = self.params
         pts = model.vertices
-        axis = principal_axis(pts)
+        axis = principal_axis(model)
         _, d_obj, c_obj = approach_candidates(axis, p.n_directions)
         widths = widths_along(pts, c_obj)
         fits = widths + p.clearance_m <= p.max_width_m

@@ -42,7 +42,8 @@ def test_box_crop_puts_a_point_where_the_virtual_camera_sees_it() -> None:
     expected = expected[:2] / expected[2]
     bright = np.argwhere(crop[..., 0] == crop[..., 0].max())
     np.testing.assert_allclose(bright.mean(axis=0)[::-1], expected, atol=1.0)
-    centre = K_virtual @ (R_ray.T @ np.linalg.solve(K, [440.0, 330.0, 1.0]))  # the box centre → the crop centre
+    # the box's centre (pixel-edge box 400..480: pixel-centre coordinate 439.5) → the crop centre
+    centre = K_virtual @ (R_ray.T @ np.linalg.solve(K, [439.5, 329.5, 1.0]))
     np.testing.assert_allclose(centre[:2] / centre[2], [31.5, 31.5], atol=1e-9)
 
 

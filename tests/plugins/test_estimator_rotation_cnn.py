@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from posekit.errors import ConfigError
+from posekit.geometry.boxes import box_centre_px
 from posekit.geometry.se3 import from_euler_xyz_deg
 from posekit.learn.rotation import ray_rotation
 from posekit.plugins.estimators.rotation_cnn import RotationCNNEstimator
@@ -18,8 +19,7 @@ pytest.importorskip("onnx")
 
 
 def _box_ray(scene) -> np.ndarray:
-    x0, y0, x1, y1 = scene.detections[0].bbox_xyxy
-    return ray_rotation(scene.frame.intrinsics.K, np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1)]))
+    return ray_rotation(scene.frame.intrinsics.K, np.array(box_centre_px(scene.detections[0].bbox_xyxy)))
 
 
 def test_rotation_is_the_crop_rotation_turned_by_the_box_ray(tmp_path) -> None:
@@ -72,7 +72,7 @@ def test_a_long_bar_in_a_bare_box_is_placed_on_its_visible_points(tmp_path) -> N
     ys, xs = np.nonzero(out.instance == 0)
     det = Detection(1, 1.0, [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1])  # no mask (an SSD's box)
     frame = Frame(rgb=np.zeros((240, 320, 3), np.uint8), depth=out.depth, intrinsics=intr, frame_id=FrameId(0, 0))
-    ray = ray_rotation(intr.K, np.array([0.5 * (xs.min() + xs.max() + 1), 0.5 * (ys.min() + ys.max() + 1)]))
+    ray = ray_rotation(intr.K, np.array([0.5 * (xs.min() + xs.max()), 0.5 * (ys.min() + ys.max())]))  # centre pixel
     write_rotation_folder(tmp_path, rotations=(ray.T @ gt[:3, :3])[None], classes=[("bar", 1)])
     errors = {}
     for position in ("visible_centroid", "box_centre"):

@@ -37,7 +37,21 @@ STANDING = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
 def test_principal_axis_of_a_cup_is_its_height() -> None:
-    np.testing.assert_allclose(np.abs(principal_axis(cup().vertices)), [0, 0, 1], atol=1e-6)
+    np.testing.assert_allclose(np.abs(principal_axis(cup())), [0, 0, 1], atol=1e-6)
+
+
+def test_principal_axis_does_not_follow_the_tessellation() -> None:
+    """A 120 × 100 × 30 mm plate whose two y-end walls are subdivided into thousands of vertices:
+    a vertex PCA turns to y, the surface's axis stays x."""
+    mesh = trimesh.creation.box(extents=(0.12, 0.10, 0.03))
+    for _ in range(5):
+        ends = np.flatnonzero(np.abs(mesh.face_normals[:, 1]) > 0.9)
+        mesh = trimesh.Trimesh(*trimesh.remesh.subdivide(mesh.vertices, mesh.faces, face_index=ends), process=False)
+    centred = mesh.vertices - mesh.vertices.mean(axis=0)
+    assert abs(np.linalg.eigh(centred.T @ centred)[1][1, -1]) > 0.99  # the vertices' axis: y
+    np.testing.assert_allclose(
+        principal_axis(ObjectModel.from_arrays(1, mesh.vertices, mesh.faces)), [1, 0, 0], atol=1e-9
+    )
 
 
 def test_fig5_lying_cup_gives_the_vertical_approach() -> None:
