@@ -15,6 +15,7 @@ import numpy as np
 from posekit.types import Grasp, ObjectModel
 
 __all__ = [
+    "SLOT_LEAD_IN_M",
     "GraspOutcome",
     "ParallelGripper",
     "SuctionCup",
@@ -160,22 +161,42 @@ def check_suction(
     return GraspOutcome(True, "ok", details=details)
 
 
+#: Lateral capture of paper 002's slot beyond its clearance, m: a corner landing this far over the
+#: slot's edge still slides in. Paper 002 places every plate with its Table 4 errors (corners
+#: ≤ 1.8 mm off) and none with its Table 6 ones (≥ 2.6 mm); 1 mm on top of the 1 mm per side of
+#: clearance splits them (tests/metrics/test_metrics_grasp.py feeds both tables through).
+SLOT_LEAD_IN_M = 0.001
+
+
 def check_placement(
-    cam_from_obj_est: np.ndarray, cam_from_obj_gt: np.ndarray, model: ObjectModel, clearance_m: float = 0.002
+    cam_from_obj_est: np.ndarray,
+    cam_from_obj_gt: np.ndarray,
+    model: ObjectModel,
+    clearance_m: float = 0.002,
+    lead_in_m: float = SLOT_LEAD_IN_M,
 ) -> GraspOutcome:
-    """Paper 002's slot: placing with the estimated pose keeps every footprint corner within clearance / 2."""
+    """Paper 002's slot, ``clearance_m`` wider than the part: placed with the estimated pose, does it go in?
+
+    The part is carried by the gripper as estimated, so in the slot it is off by the pose error:
+    it goes in when each corner of its box moves at most ``clearance_m / 2 + lead_in_m`` along each
+    slot axis (x, y across the slot, z the seat: a tilted part jams). A symmetric part may go in
+    any of its symmetric poses (the best is kept).
+    """
     from posekit.metrics.symmetry import symmetry_transforms
 
-    # a symmetric object fits the slot in any of its symmetric poses: keep the best one
     deltas = np.linalg.inv(cam_from_obj_est) @ cam_from_obj_gt @ symmetry_transforms(model)  # (S, 4, 4)
     lo, hi = model.bbox_min, model.bbox_min + model.bbox_size
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     moved = corners @ np.swapaxes(deltas[:, :3, :3], 1, 2) + deltas[:, None, :3, 3]  # (S, 8, 3)
-    shifts = np.abs(moved - corners)[:, :, :2].max(axis=1)  # (S, 2)
+    shifts = np.abs(moved - corners).max(axis=1)  # (S, 3) largest corner move along x, y, z
     shift = shifts[np.argmin(shifts.max(axis=1))]
-    details = {"corner_shift_x_m": float(shift[0]), "corner_shift_y_m": float(shift[1])}
-    if np.any(shift > 0.5 * clearance_m):
-        why = f"a corner moves {shift.max() * 1e3:.2f} mm, more than {clearance_m * 500:.1f} mm"
+    details = {"corner_shift_x_m": float(shift[0]), "corner_shift_y_m": float(shift[1]),
+               "corner_shift_z_m": float(shift[2])}  # fmt: skip
+    capture = 0.5 * clearance_m + lead_in_m
+    if np.any(shift > capture):
+        axis = "xyz"[int(np.argmax(shift))]
+        why = f"a corner moves {shift.max() * 1e3:.2f} mm along {axis}, more than the slot takes"
+        why += f" ({capture * 1e3:.1f} mm)"
         return GraspOutcome(False, why, details=details)
     return GraspOutcome(True, "ok", details=details)
 

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
+import pytest
 import trimesh
 
 from posekit.datasets.models import sample_points
+from posekit.datasets.objects import get_object
+from posekit.geometry.se3 import from_euler_xyz_deg, make_transform
 from posekit.metrics.grasp import ParallelGripper, check_parallel, check_placement, check_suction
 from posekit.types import Grasp, ObjectModel
 
@@ -92,15 +97,50 @@ def test_slot_placement_tolerance() -> None:
     gt = np.eye(4)
     assert check_placement(gt, gt, model).success
     shifted = gt.copy()
-    shifted[0, 3] = 0.0008
-    assert check_placement(shifted, gt, model).success  # 0.8 mm < 1 mm per side
-    shifted[0, 3] = 0.0015
-    assert not check_placement(shifted, gt, model).success
+    shifted[0, 3] = 0.0018
+    assert check_placement(shifted, gt, model).success  # 1 mm of clearance per side + 1 mm of lead-in
+    shifted[0, 3] = 0.0022
+    out = check_placement(shifted, gt, model)
+    assert not out.success and "along x" in out.reason
     yawed = gt.copy()
-    a = np.radians(1.0)  # 1° of yaw moves the 75 mm corners by ~1.3 mm
+    a = np.radians(2.0)  # 2° of yaw moves the 75 mm corners by ~2.6 mm
     yawed[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
     out = check_placement(yawed, gt, model)
-    assert not out.success and 0.0012 < out.details["corner_shift_y_m"] < 0.0014
+    assert not out.success and 0.0025 < out.details["corner_shift_y_m"] < 0.0027
+    tilted = gt.copy()
+    tilted[:3, :3] = from_euler_xyz_deg([0.0, 2.0, 0.0])  # the far end 2.6 mm up: it jams on the seat
+    out = check_placement(tilted, gt, model)
+    assert not out.success and "along z" in out.reason
+
+
+#: Paper 002's absolute pose errors (mm and degrees: px, py, pz, rx, ry, rz) per scenario: Table 4
+#: (the analytic method, every plate placed) and Table 6 (YOLO + PnP/RANSAC, none placed).
+PAPER_002_TABLE_4 = [(1.0, 1.0, 0.0, 0.0, 0.4, 0.3), (1.5, 1.0, 0.0, 0.5, 0.8, 0.5),
+                     (1.0, 1.3, 0.0, 0.4, 0.0, 0.2), (1.4, 1.7, 0.0, 0.3, 0.4, 0.1)]  # fmt: skip
+PAPER_002_TABLE_6 = [(2.0, 1.0, 2.0, 2.1, 0.2, 1.2), (3.0, 7.0, 3.0, 2.5, 3.4, 0.6),
+                     (5.0, 7.0, 1.0, 0.9, 0.2, 0.7), (4.0, 2.0, 7.0, 0.1, 2.4, 0.2)]  # fmt: skip
+
+
+def _placements(errors: tuple[float, ...]) -> list[bool]:
+    """Whether the brake plate goes into the slot, for every sign of the six absolute errors."""
+    plate = get_object("brake_plate", 1)
+    gt = np.eye(4)
+    out = []
+    for signs in itertools.product((-1.0, 1.0), repeat=6):
+        e = np.asarray(errors) * signs
+        est = gt @ make_transform(from_euler_xyz_deg(e[3:]), e[:3] * 1e-3)  # errors in the tool/plate frame
+        out.append(check_placement(est, gt, plate).success)
+    return out
+
+
+@pytest.mark.parametrize("errors", PAPER_002_TABLE_4)
+def test_the_paper_002_table_4_errors_place_the_plate(errors: tuple[float, ...]) -> None:
+    assert all(_placements(errors))
+
+
+@pytest.mark.parametrize("errors", PAPER_002_TABLE_6)
+def test_the_paper_002_table_6_errors_miss_the_slot(errors: tuple[float, ...]) -> None:
+    assert not any(_placements(errors))
 
 
 def test_slot_placement_honours_symmetry() -> None:
