@@ -18,28 +18,65 @@ _RASTER_MAX_FACES = 512  # larger backgrounds go through Embree (the rasteriser 
 _NEAR_Z = 1e-6  # camera-frame depth where triangles are clipped before taking their pixel window
 
 
-def _triangle_window(tri_cam: np.ndarray, intr: CameraIntrinsics) -> tuple[slice, slice] | None:
-    """Pixel rows and columns that can see a camera-frame triangle (3, 3): the bounding box of its
-    projection after clipping it at z = ``_NEAR_Z``, grown by a pixel; None when it is not in view."""
-    pts = []
-    for k in range(3):  # Sutherland–Hodgman against the near plane
-        a, b = tri_cam[k], tri_cam[(k + 1) % 3]
-        a_in, b_in = a[2] >= _NEAR_Z, b[2] >= _NEAR_Z
-        if a_in:
-            pts.append(a)
-        if a_in != b_in:
-            pts.append(a + (_NEAR_Z - a[2]) / (b[2] - a[2]) * (b - a))
-    if not pts:
-        return None
-    p = np.asarray(pts)
-    z = np.maximum(p[:, 2], _NEAR_Z)
-    u = intr.fx * p[:, 0] / z + intr.cx
-    v = intr.fy * p[:, 1] / z + intr.cy
-    u0, u1 = int(np.clip(np.floor(u.min()) - 1, 0, intr.width)), int(np.clip(np.ceil(u.max()) + 2, 0, intr.width))
-    v0, v1 = int(np.clip(np.floor(v.min()) - 1, 0, intr.height)), int(np.clip(np.ceil(v.max()) + 2, 0, intr.height))
-    if u1 <= u0 or v1 <= v0:
-        return None
-    return slice(v0, v1), slice(u0, u1)
+def _triangle_windows(tri_cam: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
+    """Pixel rows and columns that can see each camera-frame triangle (F, 3, 3): the bounding box
+    of its projection after clipping it at z = ``_NEAR_Z``, grown by a pixel.
+
+    Returns:
+        (F, 4) int64 ``v0, v1, u0, u1`` (half-open rows and columns); empty (``v1 <= v0`` or
+        ``u1 <= u0``) when the triangle is not in view.
+    """
+    a, b = tri_cam, np.roll(tri_cam, -1, axis=1)  # edges k → k + 1 (Sutherland–Hodgman)
+    a_in, b_in = a[..., 2] >= _NEAR_Z, b[..., 2] >= _NEAR_Z
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cut = a + ((_NEAR_Z - a[..., 2]) / (b[..., 2] - a[..., 2]))[..., None] * (b - a)
+    pts = np.concatenate([a, cut], axis=1)  # (F, 6, 3): the vertices, then the edges' crossings
+    kept = np.concatenate([a_in, a_in != b_in], axis=1)
+    z = np.maximum(pts[..., 2], _NEAR_Z)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(kept, intr.fx * pts[..., 0] / z + intr.cx, np.nan)
+        v = np.where(kept, intr.fy * pts[..., 1] / z + intr.cy, np.nan)
+    out = np.zeros((len(tri_cam), 4), dtype=np.int64)
+    seen = kept.any(axis=1)
+    if seen.any():
+        us, vs = u[seen], v[seen]
+        out[seen, 0] = np.clip(np.floor(np.nanmin(vs, axis=1)) - 1, 0, intr.height)
+        out[seen, 1] = np.clip(np.ceil(np.nanmax(vs, axis=1)) + 2, 0, intr.height)
+        out[seen, 2] = np.clip(np.floor(np.nanmin(us, axis=1)) - 1, 0, intr.width)
+        out[seen, 3] = np.clip(np.ceil(np.nanmax(us, axis=1)) + 2, 0, intr.width)
+    return out
+
+
+def _row_spans(coef: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Columns ``[lo, hi)`` of each row where all three edge functions are ≥ 0.
+
+    Edge function k at pixel (i, j) is ``fl32(a x_j) + fl32(b y_i + c)`` (float32 sum), ≥ 0 iff
+    ``fl32(a x_j) ≥ −fl32(b y_i + c)``; ``fl32(a x_j)`` is monotonic in j (x increases), so each
+    edge keeps a prefix or a suffix of a row, found by binary search: the same pixels as testing
+    every one of them.
+
+    Args:
+        coef: (3, 3) rows ``(a, b, c)`` of the edge functions (signed so that inside is ≥ 0).
+        x, y: (W',) and (H',) float64 ray coordinates of the window's columns and rows.
+
+    Returns:
+        lo, hi: (H',) int64 column bounds within the window (empty when ``hi <= lo``).
+    """
+    lo = np.zeros(len(y), dtype=np.int64)
+    hi = np.full(len(y), len(x), dtype=np.int64)
+    for a, b, c in coef:
+        ex = (a * x).astype(np.float32)
+        need = -(b * y + c).astype(np.float32)  # inside iff ex[j] >= need[i]
+        if a > 0:  # ex non-decreasing: a suffix
+            np.maximum(lo, np.searchsorted(ex, need, side="left"), out=lo)
+        elif a < 0:  # ex non-increasing: a prefix
+            np.minimum(hi, len(x) - np.searchsorted(ex[::-1], need, side="left"), out=hi)
+        else:  # ex is ±0 everywhere: the whole row or none of it
+            np.minimum(hi, np.where(need <= 0, len(x), 0), out=hi)
+    return lo, hi
+
+
+_BAND_ROWS = 48  # a tall triangle's window is split into bands of rows, each with its own columns
 
 
 def _raster_triangles(
@@ -51,9 +88,11 @@ def _raster_triangles(
     c ≥ 0 (the cone from the camera centre over the triangle); by Cramer's rule a, b, c are the
     edge functions ``d · (P₁ × P₂)``, ``d · (P₂ × P₀)``, ``d · (P₀ × P₁)`` over ``det(P₀, P₁, P₂)``,
     and the hit's z-depth is ``det / (n · d)`` with ``n`` the sum of the three cross products (the
-    plane normal). With d = (x_u, y_v, 1) each of them is affine in x_u and y_v, so one triangle
-    costs a few broadcast passes over its pixel window (:func:`_triangle_window`); a z-buffer keeps
-    the nearest. Shared edges are watertight (a shared edge's functions are exact negatives).
+    plane normal). With d = (x_u, y_v, 1) each of them is affine in x_u and y_v: the inside pixels
+    of a row are one run of columns (:func:`_row_spans`), and the depth is a few broadcast passes
+    over bands of the triangle's pixel window (:func:`_triangle_windows`) cut to those runs; a
+    z-buffer keeps the nearest (the first face on a tie). Shared edges are watertight (a shared
+    edge's functions are exact negatives).
 
     Args:
         vertices_cam: (V, 3) camera-frame vertices, metres.
@@ -65,7 +104,7 @@ def _raster_triangles(
     """
     h, w = intr.height, intr.width
     zbuf = np.full((h, w), np.inf, dtype=np.float32)
-    prim = np.full((h, w), -1, dtype=np.int64)
+    prim = np.full((h, w), -1, dtype=np.int16 if len(faces) < 32768 else np.int64)
     xs = (np.arange(w, dtype=np.float64) - intr.cx) / intr.fx
     ys = (np.arange(h, dtype=np.float64) - intr.cy) / intr.fy
     tri = vertices_cam[faces]  # (F, 3, 3)
@@ -73,26 +112,51 @@ def _raster_triangles(
     det = np.einsum("fi,fi->f", tri[:, 0], edge[:, 0])
     normal = edge.sum(axis=1)
     size = np.abs(tri).max(axis=(1, 2))
+    windows = _triangle_windows(tri, intr)
+    faceon = np.abs(det) > 1e-12 * size**3  # others are seen edge-on
+    in_view = (windows[:, 1] > windows[:, 0]) & (windows[:, 3] > windows[:, 2])
     with np.errstate(divide="ignore", invalid="ignore"):
-        for f in np.flatnonzero(np.abs(det) > 1e-12 * size**3):  # others are seen edge-on
-            win = _triangle_window(tri[f], intr)
-            if win is None:
-                continue
-            rows, cols = win
-            x, y = xs[cols], ys[rows]
+        for f in np.flatnonzero(faceon & in_view):
+            v0, v1, u0, u1 = (int(k) for k in windows[f])
             coef = edge[f] if det[f] > 0 else -edge[f]
-            inside = None
-            for a, b, c in coef:
-                ek = (a * x).astype(np.float32)[None, :] + (b * y + c).astype(np.float32)[:, None]
-                inside = ek >= 0 if inside is None else np.logical_and(inside, ek >= 0, out=inside)
-            nx, ny, nz = normal[f]
-            z = (nx * x).astype(np.float32)[None, :] + (ny * y + nz).astype(np.float32)[:, None]
-            np.divide(np.float32(det[f]), z, out=z)
-            zwin = zbuf[rows, cols]
-            inside &= z < zwin
-            np.copyto(zwin, z, where=inside)
-            np.copyto(prim[rows, cols], f, where=inside)
-    return zbuf.reshape(-1), prim.reshape(-1)
+            lo, hi = _row_spans(coef, xs[u0:u1], ys[v0:v1])
+            rows = np.flatnonzero(hi > lo)
+            for r0 in range(int(rows[0]), int(rows[-1]) + 1, _BAND_ROWS) if len(rows) else ():
+                r1 = min(r0 + _BAND_ROWS, int(rows[-1]) + 1)
+                _raster_band(zbuf, prim, f, det[f], normal[f], xs, ys, v0 + r0, u0 + lo[r0:r1], u0 + hi[r0:r1])
+    return zbuf.reshape(-1), prim.reshape(-1).astype(np.int64, copy=False)
+
+
+def _raster_band(
+    zbuf: np.ndarray,
+    prim: np.ndarray,
+    f: int,
+    det: float,
+    normal: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    row0: int,
+    lo: np.ndarray,
+    hi: np.ndarray,
+) -> None:
+    """Z-test face ``f`` on rows ``row0 + i`` over its inside columns ``[lo[i], hi[i])`` (image
+    columns), writing the nearer hits into ``zbuf`` and ``prim`` (H, W)."""
+    full = hi > lo
+    if not full.any():
+        return
+    c0, c1 = int(lo[full].min()), int(hi[full].max())
+    rows, cols = slice(row0, row0 + len(lo)), slice(c0, c1)
+    x, y = xs[cols], ys[rows]
+    j = np.arange(c0, c1)
+    inside = j[None, :] >= lo[:, None]
+    inside &= j[None, :] < hi[:, None]
+    nx, ny, nz = normal
+    z = (nx * x).astype(np.float32)[None, :] + (ny * y + nz).astype(np.float32)[:, None]
+    np.divide(np.float32(det), z, out=z)
+    zwin = zbuf[rows, cols]
+    inside &= z < zwin
+    np.copyto(zwin, z, where=inside)
+    np.copyto(prim[rows, cols], f, where=inside)
 
 
 class _Background:
