@@ -1,8 +1,8 @@
 """Frames per second of the synthetic RGB-D generator at 640×480 with 5 objects.
 
 Run ``.venv/bin/python benchmarks/bench_synth.py`` (options: ``--scenario``, ``--frames``,
-``--repeats``, ``--workers``). Each repeat renders ``--frames`` new viewpoints; the figures are
-medians over the repeats:
+``--repeats``, ``--workers``, ``--source``, ``--rounds``). Each repeat renders ``--frames`` new
+viewpoints; the figures are medians over the repeats:
 
 * ``render``: :meth:`Synthesizer.render` — objects, background, textures, shading, shadows, the
   camera preset's depth noise, RGB noise and the ground truth, in memory;
@@ -15,7 +15,14 @@ medians over the repeats:
 * the reference: the same frames with the static background cast through
   ``render_scene(background=...)``, which rebuilds its BVH for every frame, against the cached
   world-frame background of the generator (a ratio, measured in the same process);
+* ``generate, steady state``: the slope of :func:`generate`'s CPU and wall-clock time between
+  6 and 24 frames (one process, after a warm-up call), so without its per-call set-up; the goal
+  is ≥ 10 frames/s, that is ≤ 100 ms of CPU per frame;
 * with ``--workers N``: ``generate`` with N processes, one scene each.
+
+With ``--source OLD_CHECKOUT`` it measures only ``render`` and the steady-state ``generate``, of
+both checkouts, in fresh processes (set up as ``posekit synth`` is), alternating between them
+for ``--rounds`` rounds, and prints the medians and the ratios.
 """
 
 from __future__ import annotations
@@ -24,19 +31,25 @@ import argparse
 import os
 import statistics
 import tempfile
+import textwrap
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _compare import run_child
+from _compare import sources as measured_sources
 
 from posekit.datasets.bop import BopWriter
 from posekit.datasets.synth import DEPTH_SCALE_MM, Synthesizer, generate
 from posekit.datasets.synth import synthesizer as synth_mod
 from posekit.geometry.render import render_scene
+from posekit.process import keep_freed_memory
 
 WIDTH, HEIGHT, OBJECTS = 640, 480, 5
+GOAL_FPS = 10.0
+STEADY_FRAMES = (6, 24)  # generate() is timed at these frame counts; the slope is the per-frame cost
 
 
 def _cpu_ticks() -> tuple[int, int] | None:
@@ -137,13 +150,88 @@ def _write_only(synth: Synthesizer, frames: int, repeats: int, tmp: Path) -> flo
     return statistics.median(times)
 
 
+def _steady_generate(scenario: str, tmp: Path, common: dict[str, Any]) -> tuple[float, float, float]:
+    """Seconds per frame of :func:`generate` without its per-call set-up: CPU and wall-clock slope
+    between ``STEADY_FRAMES``, after a warm-up call; and the set-up (the wall-clock intercept)."""
+    generate(scenario, tmp / "steady-warm", frames=1, **common)
+    spent = []
+    for n in STEADY_FRAMES:
+        t0, c0 = time.perf_counter(), time.process_time()
+        generate(scenario, tmp / f"steady-{n}", frames=n, **common)
+        spent.append((time.perf_counter() - t0, time.process_time() - c0))
+    (n0, n1), ((w0, c0), (w1, c1)) = STEADY_FRAMES, spent
+    wall = (w1 - w0) / (n1 - n0)
+    return (c1 - c0) / (n1 - n0), wall, w0 - n0 * wall
+
+
+CHILD = textwrap.dedent(
+    """
+    import json, sys, tempfile, time
+    from pathlib import Path
+    try:
+        from posekit.process import keep_freed_memory
+    except ImportError:  # a checkout from before it
+        pass
+    else:
+        keep_freed_memory()  # as `posekit synth` does
+    from posekit.datasets.synth import Synthesizer
+    sys.path.insert(0, "benchmarks")
+    from bench_synth import OBJECTS, WIDTH, HEIGHT, _per_frame, _steady_generate
+    scenario, frames = sys.argv[1], int(sys.argv[2])
+    common = {"objects": OBJECTS, "width": WIDTH, "height": HEIGHT, "seed": 1}
+    synth = Synthesizer(scenario, **common)
+    render_wall, render_cpu = _per_frame(lambda i: synth.render(0, i), frames, 1)
+    with tempfile.TemporaryDirectory() as tmp:
+        gen_cpu, gen_wall, setup = _steady_generate(scenario, Path(tmp), common)
+    import posekit
+    times = {"render_wall": render_wall, "render_cpu": render_cpu, "gen_cpu": gen_cpu, "gen_wall": gen_wall}
+    print(json.dumps({"file": posekit.__file__, "setup": setup, **times}))
+    """
+)
+
+
+def _compare_sources(source: Path, scenario: str, frames: int, rounds: int) -> None:
+    """Render and steady-state generate of ``source`` and of this checkout, in alternating fresh
+    processes: medians over the rounds (ms per frame) and the before / after ratios."""
+    sources = measured_sources(source)
+    runs: dict[str, list[dict[str, float]]] = {name: [] for name in sources}
+    for _ in range(rounds):
+        for name, env in sources.items():
+            runs[name].append(run_child(CHILD, [scenario, str(frames)], env, f"the run of {name}"))
+    keys = ("render_wall", "render_cpu", "gen_wall", "gen_cpu", "setup")
+    med = {name: {k: 1000 * statistics.median(r[k] for r in rs) for k in keys} for name, rs in runs.items()}
+    print(f"{scenario}, {WIDTH}×{HEIGHT}, {OBJECTS} objects; medians of {rounds} alternating rounds (fresh processes)")
+    print(f"render: {frames} frames after a warm-up; generate: the slope between {STEADY_FRAMES[0]} and "
+          f"{STEADY_FRAMES[1]} frames (ms per frame)")  # fmt: skip
+    print("| source | render wall | render CPU | generate wall | generate CPU | generate set-up | frames/s (CPU) |")
+    print("|---|---|---|---|---|---|---|")
+    for name, m in med.items():
+        print(f"<!-- {name}: posekit from {runs[name][0]['file']} -->")
+        print(
+            f"| {name} | {m['render_wall']:.1f} | {m['render_cpu']:.1f} | {m['gen_wall']:.1f} | {m['gen_cpu']:.1f} | "
+            f"{m['setup']:.0f} | {1000 / m['gen_cpu']:.2f} |"
+        )
+    before, after = med["before"], med["this checkout"]
+    ratios = ", ".join(f"{k} {before[k] / after[k]:.2f}×" for k in keys[:4])
+    goal = "met" if after["gen_cpu"] <= 1000 / GOAL_FPS else "not met"
+    print(f"before / after: {ratios}; goal ≥ {GOAL_FPS:g} frames/s of generate CPU: {goal}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scenario", default="tools-table")
     parser.add_argument("--frames", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--workers", type=int, default=0, help="also time generate() with this many processes")
+    parser.add_argument("--no-cli-setup", action="store_true", help="skip the allocator set-up `posekit` does")
+    parser.add_argument("--source", type=Path, default=None, help="compare with another checkout (fresh processes)")
+    parser.add_argument("--rounds", type=int, default=5, help="alternating rounds with --source")
     args = parser.parse_args()
+    if args.source is not None:
+        _compare_sources(args.source, args.scenario, args.frames, args.rounds)
+        return
+    if not args.no_cli_setup:
+        keep_freed_memory()  # as `posekit synth` does at start
     common = {"objects": OBJECTS, "width": WIDTH, "height": HEIGHT, "seed": 0}
     load, ticks = os.getloadavg()[0], _cpu_ticks()
     print(f"scenario {args.scenario}, {WIDTH}×{HEIGHT}, {OBJECTS} objects", end="")
@@ -167,6 +255,7 @@ def main() -> None:
             gen_times.append((time.perf_counter() - t0) / args.frames)
         s_gen = statistics.median(gen_times)
         s_write = _write_only(synth, args.frames, args.repeats, Path(tmp))
+        s_steady = _steady_generate(args.scenario, Path(tmp), {**common, "seed": 1})
         s_workers = None
         if args.workers > 1:
             n = args.workers
@@ -177,6 +266,12 @@ def main() -> None:
     for label, (wall, cpu) in (("render", s_render), ("render noise-free", s_clean)):
         print(f"{label:20s} {1 / wall:6.2f} frames/s  ({1000 * wall:6.1f} ms wall, {1000 * cpu:6.1f} ms CPU)")
     print(f"generate (+ files)   {1 / s_gen:6.2f} frames/s  ({1000 * s_gen:6.1f} ms wall)")
+    cpu, wall, setup = s_steady
+    met = "met" if cpu <= 1 / GOAL_FPS else "not met"
+    print(
+        f"generate, steady     {1 / cpu:6.2f} frames/s  ({1000 * cpu:6.1f} ms CPU, {1000 * wall:6.1f} ms wall per "
+        f"frame; set-up {1000 * setup:.0f} ms): goal ≥ {GOAL_FPS:g} frames/s of CPU {met}"
+    )
     print(f"BOP files alone      {1 / s_write:6.2f} frames/s  ({1000 * s_write:6.1f} ms wall, synchronous)")
     if s_workers is not None:
         ms = 1000 * s_workers
