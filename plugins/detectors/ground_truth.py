@@ -11,13 +11,31 @@ from __future__ import annotations
 from typing import ClassVar
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from posekit.geometry.keypoints import image_angle_rad, project_model_keypoints
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame
 
-__all__ = ["GroundTruthDetector"]
+__all__ = ["GroundTruthDetector", "with_outlier"]
+
+
+def with_outlier(
+    keypoints: np.ndarray, rng: np.random.Generator, rate: float, distance_px: tuple[float, float]
+) -> np.ndarray:
+    """``keypoints`` (K, 2) px with, at probability ``rate``, one of them moved ``distance_px`` away.
+
+    The distance is uniform in [min, max], the direction uniform; four draws per call either way,
+    so one instance's outlier does not change the next one's.
+    """
+    draw = rng.random(4)  # whether, which keypoint, how far, which direction
+    if draw[0] >= rate:
+        return keypoints
+    out = keypoints.copy()
+    lo, hi = distance_px
+    angle = 2.0 * np.pi * draw[3]
+    out[int(draw[1] * len(out))] += (lo + draw[2] * (hi - lo)) * np.array([np.cos(angle), np.sin(angle)])
+    return out
 
 
 class GroundTruthDetector(Detector):
@@ -35,6 +53,22 @@ class GroundTruthDetector(Detector):
             True, description="project the model's annotated keypoints with the GT pose (paper 002 § 5.1)"
         )
         keypoint_noise_px: float = Field(0.0, ge=0, description="σ of Gaussian noise on each keypoint coordinate, px")
+        keypoint_outlier_rate: float = Field(
+            0.0,
+            ge=0,
+            le=1,
+            description="share of instances with one keypoint misplaced (an occluded or misread corner)",
+        )
+        keypoint_outlier_px: tuple[float, float] = Field(
+            (10.0, 60.0), description="how far an outlier keypoint moves, px: uniform in [min, max], any direction"
+        )
+
+        @field_validator("keypoint_outlier_px")
+        @classmethod
+        def _ordered_range(cls, value: tuple[float, float]) -> tuple[float, float]:
+            if not 0 <= value[0] <= value[1]:
+                raise ValueError(f"needs 0 ≤ min ≤ max, got {list(value)}")
+            return value
 
     requires = frozenset({"gt"})
 
@@ -42,6 +76,7 @@ class GroundTruthDetector(Detector):
         p = self.params
         rng = self.rng(frame)
         kp_rng = self.rng(frame, 1)  # its own stream: keypoint noise leaves the box noise unchanged
+        outlier_rng = self.rng(frame, 2)  # a third: outliers leave the boxes and the keypoint noise unchanged
         height, width = frame.shape
         out: list[Detection] = []
         for gt_index, inst in enumerate(frame.gt or ()):
@@ -68,6 +103,8 @@ class GroundTruthDetector(Detector):
                     keypoints = project_model_keypoints(model, inst.cam_from_obj, frame.intrinsics)
                 if keypoints is not None and p.keypoint_noise_px:
                     keypoints = keypoints + kp_rng.normal(0.0, p.keypoint_noise_px, keypoints.shape)
+                if keypoints is not None and p.keypoint_outlier_rate:
+                    keypoints = with_outlier(keypoints, outlier_rng, p.keypoint_outlier_rate, p.keypoint_outlier_px)
             out.append(
                 Detection(
                     obj_id=inst.obj_id,

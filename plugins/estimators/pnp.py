@@ -175,6 +175,11 @@ class PnPEstimator(Estimator):
         )
         ransac_iterations: int = Field(100, ge=1, le=100_000, description="RANSAC iterations (OpenCV's default)")
         ransac_confidence: float = Field(0.99, gt=0, lt=1, description="RANSAC confidence (OpenCV's default)")
+        rescore_inliers: bool = Field(
+            True,
+            description="inliers: every keypoint the RANSAC pose reprojects within the threshold, not only its best "
+            "sample's consensus (one local optimisation, Chum et al. 2003)",
+        )
         keypoint_names: tuple[str, ...] | None = Field(
             None, description="subset and order of the model's keypoint_names (None: all, as the paper's five)"
         )
@@ -257,13 +262,18 @@ class PnPEstimator(Estimator):
             if not ok or found is None or len(found) == 0:
                 return None
             inliers = np.sort(np.asarray(found).ravel())
+            if p.rescore_inliers:
+                inliers = self._rescored(inliers, _pose_of(rvec, tvec), object_points, image_points, K)
         result = None
         if len(inliers) >= MIN_POINTS[p.solver]:
             result = solve_pnp(p.solver, object_points[inliers], image_points[inliers], K)
+        if result is not None and p.ransac and p.rescore_inliers:  # the refit may explain more keypoints
+            more = self._rescored(inliers, result[0], object_points, image_points, K)
+            if len(more) > len(inliers):
+                inliers = more
+                result = solve_pnp(p.solver, object_points[inliers], image_points[inliers], K) or result
         if result is None and p.ransac:  # too few inliers for the solver: keep RANSAC's own pose
-            cam_from_obj = np.eye(4)
-            cam_from_obj[:3, :3] = cv2.Rodrigues(rvec)[0]
-            cam_from_obj[:3, 3] = np.asarray(tvec, dtype=np.float64).ravel()
+            cam_from_obj = _pose_of(rvec, tvec)
             result = (cam_from_obj, _rmse(cam_from_obj, object_points[inliers], image_points[inliers], K), 1)
         if result is None or not plausible_pose(result[0], p.max_distance_m):
             return None
@@ -292,6 +302,25 @@ class PnPEstimator(Estimator):
             ),
         )
 
+    def _rescored(
+        self,
+        found: np.ndarray,
+        cam_from_obj: np.ndarray,
+        object_points: np.ndarray,
+        image_points: np.ndarray,
+        K: np.ndarray,
+    ) -> np.ndarray:
+        """Indices of the keypoints ``cam_from_obj`` reprojects within the threshold, when they outnumber ``found``.
+
+        OpenCV returns the consensus of its best minimal sample; on a few noisy, nearly coplanar
+        keypoints that sample's pose can miss good points by more than the threshold while the
+        refined pose explains them (of the brake plate's 9 clean keypoints it dropped 2–3 in half the frames).
+        """
+        err = reprojection_errors_px(cam_from_obj[None, :3, :3], cam_from_obj[None, :3, 3], object_points,
+                                     image_points, K)[0]  # fmt: skip
+        rescored = np.flatnonzero(err < self.params.reprojection_threshold_px)
+        return rescored if len(rescored) > len(found) else found
+
     @staticmethod
     def contract_scene() -> Any:
         """The brake plate seen from 0.75 m with exact keypoints (the default scene has no keypoints)."""
@@ -304,6 +333,14 @@ def plausible_pose(cam_from_obj: np.ndarray, max_distance_m: float) -> bool:
     """Whether ``cam_from_obj: (4, 4)`` is finite, in front of the camera (t_z > 0) and within ``max_distance_m``."""
     t = cam_from_obj[:3, 3]
     return bool(np.isfinite(cam_from_obj).all() and t[2] > 0 and np.linalg.norm(t) <= max_distance_m)
+
+
+def _pose_of(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    """(4, 4) cam_from_obj of an OpenCV Rodrigues vector and translation."""
+    cam_from_obj = np.eye(4)
+    cam_from_obj[:3, :3] = cv2.Rodrigues(rvec)[0]
+    cam_from_obj[:3, 3] = np.asarray(tvec, dtype=np.float64).ravel()
+    return cam_from_obj
 
 
 def _rmse(cam_from_obj: np.ndarray, object_points: np.ndarray, image_points: np.ndarray, K: np.ndarray) -> float:

@@ -141,6 +141,25 @@ def test_ground_truth_keypoint_noise_has_the_given_sigma_and_its_own_stream() ->
     assert abs(np.mean(diffs)) < 0.1
 
 
+def test_ground_truth_keypoint_outliers_move_one_keypoint_at_the_given_rate_and_range() -> None:
+    scene = plate_scene()
+    noisy = GroundTruthDetector({"keypoint_noise_px": 0.5, "box_noise_px": 1.0})
+    outliers = GroundTruthDetector(
+        {"keypoint_noise_px": 0.5, "box_noise_px": 1.0, "keypoint_outlier_rate": 0.2, "keypoint_outlier_px": [10, 60]}
+    )
+    moved = []
+    for im_id in range(300):
+        frame = replace(scene.frame, frame_id=FrameId(0, im_id))
+        (a,) = outliers.detect(frame=frame, models=scene.models)
+        (b,) = noisy.detect(frame=frame, models=scene.models)
+        np.testing.assert_array_equal(a.bbox_xyxy, b.bbox_xyxy)  # boxes and keypoint noise are unchanged
+        far = np.linalg.norm(a.keypoints - b.keypoints, axis=1)
+        assert np.count_nonzero(far) <= 1
+        moved += [float(d) for d in far if d > 0]
+    assert len(moved) / 300 == pytest.approx(0.2, abs=0.06)
+    assert 10.0 <= min(moved) and max(moved) <= 60.0
+
+
 def test_ground_truth_angle_convention() -> None:
     """angle_rad = atan2(dv, du) of the projected object x axis: 0 = right, +90° = down in the image."""
     intr = CameraIntrinsics(fx=500.0, fy=500.0, cx=319.5, cy=239.5, width=640, height=480)
@@ -339,3 +358,8 @@ def test_onnx_edge_refine_puts_a_few_pixel_error_on_the_plate_outline(tmp_path, 
         OnnxKeypointDetector({**params, "edge_refine": True}).detect(frame=frame.without_gt(), models={1: odd})
     with pytest.raises(ConfigError, match=r"params.edge_radii_px: .*expected positive radii"):
         OnnxKeypointDetector({**params, "edge_radii_px": [2.0, 0.0]})
+
+
+def test_ground_truth_rejects_a_reversed_outlier_range() -> None:
+    with pytest.raises(ConfigError, match="keypoint_outlier_px"):
+        GroundTruthDetector({"keypoint_outlier_px": [60, 10]})

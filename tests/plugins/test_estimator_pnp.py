@@ -262,3 +262,29 @@ def test_implausible_poses_are_no_poses() -> None:
     broken[0, 0] = np.nan
     assert not any(plausible_pose(p, 20.0) for p in (behind, far, broken))
     assert not plausible_pose(pose, 0.5)  # beyond the working range
+
+
+@pytest.mark.parametrize("solver", ["ippe", "iterative"])
+def test_ransac_keeps_every_keypoint_its_pose_explains(solver: str) -> None:
+    """10 coplanar keypoints with 0.5 px noise and no outliers: OpenCV's best-sample consensus drops
+    good points on some poses; the rescored inliers keep all 10 (and an outlier stays out)."""
+    rng = np.random.default_rng(3)
+    model = model_with_keypoints(planar_10())
+    dropped = {True: 0, False: 0}
+    for trial in range(40):
+        cam_from_obj = POSES[trial % 4]
+        kps = detection(model, cam_from_obj).keypoints + rng.normal(0.0, 0.5, (10, 2))
+        det = Detection(obj_id=1, score=0.5, bbox_xyxy=[0, 0, 10, 10], keypoints=kps)
+        for rescore in (True, False):
+            est = PnPEstimator({"solver": solver, "ransac": True, "rescore_inliers": rescore})
+            (hyp,) = est.estimate(frame=frame(), detections=[det], models={1: model})
+            dropped[rescore] += hyp.diagnostics.extra["inliers"] < 10
+    assert dropped[True] == 0
+    assert dropped[False] > 0, "the case this guards against no longer happens: drop the option?"
+    kps = detection(model, POSES[0]).keypoints + rng.normal(0.0, 0.5, (10, 2))
+    kps[4] += 40.0
+    (hyp,) = PnPEstimator({"solver": solver, "ransac": True}).estimate(
+        frame=frame(), detections=[Detection(obj_id=1, score=0.5, bbox_xyxy=[0, 0, 1, 1], keypoints=kps)],
+        models={1: model},
+    )  # fmt: skip
+    assert hyp.diagnostics.extra["inlier_indices"] == [0, 1, 2, 3, 5, 6, 7, 8, 9]
