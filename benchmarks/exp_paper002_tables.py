@@ -13,7 +13,8 @@ slope, positive slope, flat, yawed), runs each pipeline on every frame, and writ
   (:func:`posekit.metrics.pose_errors.per_axis_errors`); a frame whose pipeline gave no pose counts
   as a miss;
 * the **2 mm slot placement** success (:func:`posekit.metrics.grasp.check_placement`: every
-  corner of the plate's box within ±1 mm of where the true pose puts it);
+  corner of the plate's box within the 1 mm of clearance per side plus a 1 mm lead-in of where
+  the true pose puts it, along x, y and the seat);
 * **Table 7**: the median per-stage time (ms) of each pipeline over all frames.
 
 The pipelines are ``pipelines/paper002_*.yaml``: the analytic one with the template matcher, the
@@ -158,6 +159,13 @@ def markdown(raw: dict, summary: dict) -> str:
         "frame, median / max over the repeats of each pose.",
         "",
         f"Paper: analytic {PAPER['analytic']}; hybrid {PAPER['hybrid']}.",
+        "",
+        "EPnP: OpenCV's EPnP is ill-conditioned on coplanar points such as the plate's keypoints and lands "
+        "near 90° off in r_y on most views (the epnp rows). That is a property of the solver in OpenCV; "
+        "IPPE, the iterative solver and SQPnP are the ones for a planar part. With the paper's five "
+        "keypoints OpenCV's solvePnPRansac runs the plain solver for EPnP, IPPE and the iterative solver "
+        "(their _ransac rows repeat the plain ones); `exp_paper002_ransac.py` gives RANSAC outliers to "
+        "reject.",
         "",
     ]
     for pose in POSES:
