@@ -1,7 +1,8 @@
 """Threshold, particle filter, equalisation and pattern matching: paper 002 §4.1 (NI Vision rebuilt with OpenCV).
 
 1. **16-bit threshold** (§4.1.1): the depth as Z16 (uint16 mm), kept from the sensor's range to
-   the support (extrinsics, else ``support_distance_m``) less ``min_height_mm``, or a fixed band.
+   the support (the line's plane fitted to the depth, else the extrinsics' base z = 0, else
+   ``support_distance_m``) less ``min_height_mm``, or a fixed band.
 2. **Particle filter** (§4.1.2): components kept by width, height and area limits (the model's top
    face at the particle's depth, or fixed) on a reduced image, then each re-thresholded at full
    resolution, split at steep depth edges, its dropouts filled, kept to its top plane's slab.
@@ -18,14 +19,22 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
 
 from posekit.errors import ConfigError, InputError
+from posekit.features.z16 import (
+    depth_to_u16_mm,
+    fill_missing,
+    plate_slab,
+    steep_pixels,
+    support_depth_mm,
+    threshold_u16,
+)
 from posekit.geometry.keypoints import CAM_FROM_LOOKING_DOWN
-from posekit.geometry.planes import fit_inverse_depth_plane, planar_frame
+from posekit.geometry.planes import fit_planes_ransac, planar_frame
 from posekit.lazy import lazy_module
 from posekit.modelcache import model_key
 from posekit.stages import Detector, Models, StageParams
@@ -33,127 +42,13 @@ from posekit.types import CameraIntrinsics, Detection, Frame, ObjectModel
 
 cv2 = lazy_module("cv2")
 
-__all__ = [
-    "Template",
-    "TemplateMatchDetector",
-    "depth_to_u16_mm",
-    "fill_missing",
-    "filter_particles",
-    "image_moments",
-    "plate_slab",
-    "render_top_view",
-    "steep_pixels",
-    "threshold_u16",
-    "warp_template",
-]
+__all__ = ["Template", "TemplateMatchDetector", "filter_particles", "image_moments", "render_top_view", "warp_template"]
 
 
 _KERNEL3 = np.ones((3, 3), np.uint8)
 _MIN_WORK_PX = 4  # smallest side of the reduced working image
-
-
-def depth_to_u16_mm(depth_m: np.ndarray) -> np.ndarray:
-    """(H, W) float metres → (H, W) uint16 millimetres (the D435's Z16 format), saturating at 65,535."""
-    mm = np.asarray(depth_m, dtype=np.float32) * np.float32(1000.0) + np.float32(0.5)
-    return np.minimum(np.maximum(mm, 0.0), 65535.0).astype(np.uint16)
-
-
-def threshold_u16(depth_mm: np.ndarray, low_mm: int | np.ndarray, high_mm: int | np.ndarray) -> np.ndarray:
-    """(H, W) uint8 255 where ``low ≤ depth ≤ high`` (scalars or per-pixel uint16 images), else 0.
-
-    Missing depth (0) is never kept.
-    """
-    low = max(1, int(low_mm)) if np.isscalar(low_mm) else np.maximum(low_mm, 1).astype(np.uint16)
-    high = int(high_mm) if np.isscalar(high_mm) else np.asarray(high_mm, dtype=np.uint16)
-    if np.isscalar(low) and np.isscalar(high):
-        return cv2.inRange(depth_mm, low, high)
-    low_img = np.full_like(depth_mm, low) if np.isscalar(low) else low
-    high_img = np.full_like(depth_mm, high) if np.isscalar(high) else high
-    return cv2.inRange(depth_mm, low_img, high_img)
-
-
-def steep_pixels(depth_mm: np.ndarray, px_per_m_depth: float, max_slope_deg: float) -> np.ndarray:
-    """(H, W) uint8 255 where a pixel lies beyond a slope steeper than ``max_slope_deg`` from a neighbour.
-
-    A pixel of depth z is steep when its nearest 8-neighbour is nearer than
-    ``z · (1 − tan(max_slope) · √2 · px_per_m_depth)`` (the pixel footprint at unit depth is
-    ``px_per_m_depth``, 1 / f at full resolution). The deeper side of a step and every pixel of a
-    steep wall are steep, the near side of a step is not, so a plate keeps its outline while the
-    walls of a support under it, or of a neighbour, split from it. Pixels without depth are not
-    judged (and do not count as neighbours).
-
-    Args:
-        depth_mm: (H, W) uint16 depth (Z16, mm; 0 = missing).
-    """
-    d = np.asarray(depth_mm, dtype=np.uint16)
-    missing = cv2.compare(d, 0, cv2.CMP_EQ)
-    nearest = cv2.erode(
-        cv2.max(d, missing.astype(np.uint16) * np.uint16(257)), _KERNEL3, borderType=cv2.BORDER_REPLICATE
-    )
-    factor = 1.0 - math.tan(math.radians(max_slope_deg)) * math.sqrt(2.0) * px_per_m_depth
-    bound = cv2.multiply(d, np.full_like(d, 1), scale=max(factor, 0.0))
-    return cv2.compare(nearest, bound, cv2.CMP_LT) & ~missing
-
-
-def plate_slab(
-    depth_m: np.ndarray,
-    rows: np.ndarray,
-    cols: np.ndarray,
-    intrinsics: CameraIntrinsics,
-    mask: np.ndarray,
-    thickness_m: float,
-    min_tolerance_m: float = 1e-3,
-    iterations: int = 2,
-) -> np.ndarray:
-    """(h, w) uint8 255 where a pixel of ``mask`` lies in the slab of the particle's top plane.
-
-    The top plane is fitted robustly to every other pixel's depth
-    (:func:`posekit.geometry.planes.fit_inverse_depth_plane`); the slab runs from the fit's
-    tolerance above the plane to the plate's thickness below it. It keeps the top face and the
-    plate's own walls and drops what the threshold joined to them: the walls of a support under a
-    sloped plate, a neighbour. Pixels without depth are kept.
-
-    Args:
-        depth_m: (h, w) depth of the region, metres.
-        rows, cols: (h,), (w,) full-resolution pixel coordinates of the region.
-        mask: (h, w) uint8 candidate pixels.
-    """
-    x = ((cols - intrinsics.cx) / intrinsics.fx).astype(np.float32)
-    y = ((rows - intrinsics.cy) / intrinsics.fy).astype(np.float32)
-    sel = (mask[::2, ::2] > 0) & (depth_m[::2, ::2] > 0)  # every other row and column is plenty for 3 numbers
-    rr, cc = np.nonzero(sel)
-    if len(rr) < 3:
-        return mask.copy()
-    z = depth_m[::2, ::2][rr, cc].astype(np.float64)
-    P = np.stack([x[::2][cc].astype(np.float64), y[::2][rr].astype(np.float64), np.ones(len(rr))])  # (3, N)
-    fit = fit_inverse_depth_plane(P, z, iterations=iterations, min_tolerance_m=min_tolerance_m)
-    if fit is None:
-        return mask.copy()
-    q, tol = fit
-    scale = float(np.linalg.norm(q))
-    qn = (q / scale).astype(np.float32)
-    below_all = depth_m * (qn[0] * x[None, :] + (qn[1] * y + qn[2])[:, None]) - np.float32(1.0 / scale)
-    inside = (below_all >= -tol) & (below_all <= thickness_m + tol)
-    return np.where((mask > 0) & (inside | (depth_m <= 0)), np.uint8(255), np.uint8(0))
-
-
-def fill_missing(mask: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
-    """``mask`` (uint8 0/255) with its enclosed holes of missing depth filled.
-
-    Specular dropouts leave a metal plate's particle full of pixels without depth. A hole of the
-    mask (a 4-connected component of its complement that does not touch the image border) is
-    filled when none of its pixels has depth: dropouts are filled, real holes (the support seen
-    through them) and the missing band along a depth edge (open to the outside) are not.
-    """
-    n, labels = cv2.connectedComponents(np.where(mask > 0, 0, 1).astype(np.uint8), connectivity=4)
-    if n <= 1:
-        return mask.copy()
-    seen = np.bincount(labels[depth_m > 0], minlength=n)
-    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
-    fill = seen == 0
-    fill[0] = False  # the mask itself
-    fill[border] = False
-    return np.where((mask > 0) | fill[labels], 255, 0).astype(np.uint8)
+_SUPPORT_GRID_PX = 16  # spacing of the depth samples the line's plane is fitted to (3 600 at 1280×720)
+_SUPPORT_ON_BASE = 0.1  # share of those samples on the base z = 0 that makes it the line (as a fitted plane)
 
 
 def filter_particles(
@@ -329,8 +224,14 @@ class TemplateMatchDetector(Detector):
         min_height_mm: float = Field(
             4.0, ge=0, description="kept pixels are this much nearer than the support, mm: half the 8 mm plate (§6)"
         )
+        support: Literal["auto", "depth", "extrinsics"] = Field(
+            "auto",
+            description="the line's plane: the base z = 0 if 10 % of the depth lies on it, else fitted to the depth; "
+            "always fitted; or the base z = 0",
+        )
+        support_inlier_m: float = Field(0.005, gt=0, description="RANSAC inlier distance of the line's plane, m")
         support_distance_m: float = Field(
-            0.75, gt=0, description="camera-to-line distance without extrinsics, m (paper §3: 750 mm)"
+            0.75, gt=0, description="camera-to-line distance without a plane from depth or extrinsics, m (paper §3)"
         )
         work_downscale: int = Field(4, ge=1, le=16, description="reduction of the image for threshold and particles")
         area_range: tuple[float, float] = Field(
@@ -490,41 +391,66 @@ class TemplateMatchDetector(Detector):
 
     # -- thresholds ---------------------------------------------------------------------------
 
-    def _support_mm(self, frame: Frame, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """uint16 support distance (mm) along the rays of pixel centres ``rows`` × ``cols`` (full-res px)."""
+    def _support_plane(self, frame: Frame, small: np.ndarray, f: int) -> np.ndarray | None:
+        """The line's plane (4,) ``n · x + d = 0`` in the camera frame, or None (``support_distance_m``).
+
+        The extrinsics' base z = 0 with ``support: extrinsics``, or with ``auto`` when it holds
+        ``_SUPPORT_ON_BASE`` of the depth samples (the line is the base plane: paper 002 §3); else,
+        of the planes RANSAC finds holding ≥ 10 % of the samples (a grid of ``_SUPPORT_GRID_PX`` px),
+        the nearest to the camera: the line, not the floor seen around it.
+        """
+        p = self.params
+        base = None
+        if frame.base_from_cam is not None:
+            base = np.concatenate([frame.base_from_cam[2, :3], frame.base_from_cam[2, 3:]])  # base z, camera frame
+            if p.support == "extrinsics":
+                return base
         intr = frame.intrinsics
-        if frame.base_from_cam is None:
+        step = max(1, round(_SUPPORT_GRID_PX / f))  # a plane needs a few thousand points, not all
+        z = small[::step, ::step].astype(np.float64)
+        rows = np.arange(0, small.shape[0], step) * f + f // 2
+        cols = np.arange(0, small.shape[1], step) * f + f // 2
+        rr, cc = np.nonzero(z > 0)
+        if len(rr) < 50:
+            return base
+        zz = z[rr, cc]
+        pts = np.stack([(cols[cc] - intr.cx) / intr.fx * zz, (rows[rr] - intr.cy) / intr.fy * zz, zz], axis=1)
+        on_base = None if base is None else np.mean(np.abs(pts @ base[:3] + base[3]) < p.support_inlier_m)
+        if p.support == "auto" and on_base is not None and on_base >= _SUPPORT_ON_BASE:
+            return base
+        planes = fit_planes_ransac(pts, self.rng(frame, 7), max_planes=3, distance_m=p.support_inlier_m,
+                                   min_fraction=0.1, iterations=100, score_points=600)  # fmt: skip
+        return min(planes, key=lambda plane: plane[3]) if planes else base
+
+    def _support_mm(
+        self, plane: np.ndarray | None, intr: CameraIntrinsics, rows: np.ndarray, cols: np.ndarray
+    ) -> np.ndarray:
+        """uint16 support depth (mm) along the rays of pixel centres ``rows`` × ``cols`` (full-res px)."""
+        if plane is None:
             value = depth_to_u16_mm(np.array([self.params.support_distance_m]))[0]
             return np.full((len(rows), len(cols)), value, dtype=np.uint16)
-        R, t = frame.base_from_cam[:3, :3], frame.base_from_cam[:3, 3]
-        x = ((cols - intr.cx) * (R[2, 0] / intr.fx)).astype(np.float32)
-        y = ((rows - intr.cy) * (R[2, 1] / intr.fy) + R[2, 2]).astype(np.float32)
-        denom = x[None, :] + y[:, None]  # (R ray)_z: negative where the ray goes down to the support
-        with np.errstate(divide="ignore", invalid="ignore"):
-            dist = np.float32(-t[2]) / np.minimum(denom, np.float32(-1e-9))
-        return depth_to_u16_mm(np.where(dist > 0, dist, np.float32(65.535)))
+        return support_depth_mm(plane, intr, rows, cols)
 
-    def _work_support(self, frame: Frame, f: int, shape: tuple[int, int]) -> np.ndarray:
-        key = (
-            frame.intrinsics.fx, frame.intrinsics.fy, frame.intrinsics.cx, frame.intrinsics.cy, f, shape,
-            None if frame.base_from_cam is None else frame.base_from_cam.tobytes(), self.params.support_distance_m,
-        )  # fmt: skip
+    def _work_support(
+        self, plane: np.ndarray | None, intr: CameraIntrinsics, f: int, shape: tuple[int, int]
+    ) -> np.ndarray:
+        """:meth:`_support_mm` of the working image's pixels (cached: a fixed camera's plane repeats)."""
+        key = (None if plane is None else plane.tobytes(), intr.fx, intr.fy, intr.cx, intr.cy, f, shape)
         cached = self._support_cache.get(key)
         if cached is None:
             if len(self._support_cache) > 16:
                 self._support_cache.clear()
-            rows = np.arange(shape[0]) * f + f // 2.0
-            cols = np.arange(shape[1]) * f + f // 2.0
-            cached = self._support_mm(frame, rows, cols)
-            self._support_cache[key] = cached
+            rows, cols = np.arange(shape[0]) * f + f // 2.0, np.arange(shape[1]) * f + f // 2.0
+            cached = self._support_cache[key] = self._support_mm(plane, intr, rows, cols)
         return cached
 
-    def _threshold(self, frame: Frame, depth_m: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    def _threshold(self, plane: np.ndarray | None, intr: CameraIntrinsics, depth_m: np.ndarray, rows: np.ndarray,
+                   cols: np.ndarray) -> np.ndarray:  # fmt: skip
         p = self.params
         d16 = depth_to_u16_mm(depth_m)
         if p.depth_band_mm is not None:
             return threshold_u16(d16, round(p.depth_band_mm[0]), round(p.depth_band_mm[1]))
-        support = self._support_mm(frame, rows, cols)
+        support = self._support_mm(plane, intr, rows, cols)
         return threshold_u16(d16, round(p.min_depth_mm), cv2.subtract(support, round(p.min_height_mm)))
 
     # -- detection ----------------------------------------------------------------------------
@@ -544,10 +470,11 @@ class TemplateMatchDetector(Detector):
             )
         small = np.ascontiguousarray(depth[f // 2 :: f, f // 2 :: f]) if f > 1 else depth
         d16 = depth_to_u16_mm(small)
+        plane = None if p.depth_band_mm is not None else self._support_plane(frame, small, f)
         if p.depth_band_mm is not None:
             mask = threshold_u16(d16, round(p.depth_band_mm[0]), round(p.depth_band_mm[1]))
         else:
-            support = self._work_support(frame, f, small.shape)
+            support = self._work_support(plane, intr, f, small.shape)
             mask = threshold_u16(d16, round(p.min_depth_mm), cv2.subtract(support, round(p.min_height_mm)))
         closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, _KERNEL3)  # dropouts
         mask |= closed & cv2.compare(d16, 0, cv2.CMP_EQ)
@@ -576,7 +503,7 @@ class TemplateMatchDetector(Detector):
         keep = keep[np.argsort(-stats[keep, cv2.CC_STAT_AREA], kind="stable")][: p.max_detections]
         out: list[Detection] = []
         for label in keep:
-            det = self._detect_particle(frame, models, labels, stats[label], int(label), f)
+            det = self._detect_particle(frame, models, labels, stats[label], int(label), f, plane)
             if det is not None:
                 out.append(det)
         return out
@@ -607,7 +534,14 @@ class TemplateMatchDetector(Detector):
         return ok
 
     def _detect_particle(
-        self, frame: Frame, models: Models, labels: np.ndarray, stat: np.ndarray, label: int, f: int
+        self,
+        frame: Frame,
+        models: Models,
+        labels: np.ndarray,
+        stat: np.ndarray,
+        label: int,
+        f: int,
+        plane: np.ndarray | None,
     ) -> Detection | None:
         p = self.params
         depth = frame.depth
@@ -620,7 +554,7 @@ class TemplateMatchDetector(Detector):
         c1, r1 = min(width, (x + w) * f + f), min(height, (y + h) * f + f)
         rows = np.arange(r0, r1, dtype=np.float64)
         cols = np.arange(c0, c1, dtype=np.float64)
-        roi = self._threshold(frame, depth[r0:r1, c0:c1], rows, cols)
+        roi = self._threshold(plane, intr, depth[r0:r1, c0:c1], rows, cols)
         # the particle's own pixels (nearest work pixel), grown by one work pixel
         wr = np.clip(np.rint((rows - f // 2) / f).astype(np.int64), 0, labels.shape[0] - 1)
         wc = np.clip(np.rint((cols - f // 2) / f).astype(np.int64), 0, labels.shape[1] - 1)

@@ -338,3 +338,27 @@ def test_pipeline_on_noisy_scenario_frames() -> None:
         (pose,) = result.poses
         dt, dr = errors(pose.cam_from_obj, frame.gt[0].cam_from_obj)
         assert dt < 2.0 and dr < 1.0, (im_id, dt, dr)
+
+
+def test_the_line_plane_comes_from_the_depth_not_the_extrinsics_z0() -> None:
+    """A calibrated cell whose base z = 0 is 30 cm above the line (the robot's table, say): the depth
+    does not lie on it, so the detector fits the line's plane to the depth and finds the plate as
+    with z = 0 on the line; taking the base z = 0 as the line, the threshold sits above the plate
+    and nothing is found."""
+    import dataclasses
+
+    from posekit.datasets.synth import Synthesizer
+
+    synth = Synthesizer("brake-plates", noise=1.0, width=640, height=360, seed=3)
+    frame = synth.render(2, 0).frame
+    lowered = np.eye(4)
+    lowered[2, 3] = -0.30  # base z = 0 now lies 0.3 m nearer the camera than the line
+    moved = dataclasses.replace(frame, base_from_cam=lowered @ frame.base_from_cam)
+    reference = TemplateMatchDetector().detect(frame=frame, models=synth.models)
+    found = TemplateMatchDetector().detect(frame=moved, models=synth.models)
+    assert len(reference) == len(found) == 1
+    np.testing.assert_allclose(found[0].bbox_xyxy, reference[0].bbox_xyxy, atol=1.0)
+    assert abs(found[0].angle_rad - reference[0].angle_rad) < 1e-3
+    assert TemplateMatchDetector({"support": "extrinsics"}).detect(frame=moved, models=synth.models) == []
+    (fitted,) = TemplateMatchDetector({"support": "depth"}).detect(frame=frame, models=synth.models)
+    np.testing.assert_allclose(fitted.bbox_xyxy, reference[0].bbox_xyxy, atol=1.0)
