@@ -56,3 +56,17 @@ def test_tune_worker_process_pins_blas_and_opencv() -> None:
     out = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
     assert out["blas"] and set(out["blas"]) == {1}
     assert out["cv2"] == 1
+
+
+def test_opencv_threads_sets_and_restores_the_pool() -> None:
+    cv2 = pytest.importorskip("cv2")
+    from posekit.process import opencv_threads
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        with opencv_threads(1):
+            assert cv2.getNumThreads() == 1
+        assert cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(before)

@@ -16,6 +16,7 @@ from posekit.datasets.bop import BopWriter
 from posekit.datasets.models import format_bop_json, write_models
 from posekit.datasets.synth.synthesizer import Synthesizer
 from posekit.errors import InputError
+from posekit.process import opencv_threads
 from posekit.types import CameraIntrinsics
 
 #: Depth unit of the written depth images, millimetres (0.1 mm steps, up to 6.55 m).
@@ -54,7 +55,7 @@ def _write_scenes(
     synth = Synthesizer(**settings)
     targets: list[dict[str, int]] = []
     labels: dict[str, Any] = {}
-    with BopWriter(out, "test") as writer:
+    with opencv_threads(1), BopWriter(out, "test") as writer:  # rendering and the writer thread are the parallelism
         for scene_id in scene_ids:
             for im_id in range(frames):
                 result = synth.render(scene_id, im_id)
