@@ -126,6 +126,51 @@ def timed(
     return statistics.median(times), statistics.median(cpu), out
 
 
+#: The multi-start without pruning: every start refined through every level.
+UNPRUNED = {"keep": 1000, "keep_coarse": 1000, "coarse_prune_after": 0}
+
+
+def same_pose(a: np.ndarray, b: np.ndarray, model: ObjectModel) -> bool:
+    """Within 1 mm (model centre) and 1° (between the symmetry axes when there is one)."""
+    ca, cb = a[:3, :3] @ model.center + a[:3, 3], b[:3, :3] @ model.center + b[:3, 3]
+    if np.linalg.norm(ca - cb) > 1e-3:
+        return False
+    if model.symmetries_continuous:
+        axis = model.symmetries_continuous[0]["axis"]
+        return float((a[:3, :3] @ axis) @ (b[:3, :3] @ axis)) > np.cos(np.radians(1.0))
+    return float(rotation_angle_deg(a[:3, :3], b[:3, :3])) < 1.0
+
+
+def print_agreement(objects: list[ObjectModel], frames: int, noise: float, extra: dict) -> None:
+    """How often the pruned multi-start chooses what the unpruned one does, and how often that is right."""
+    print(f"\npruned vs unpruned choice, {frames} frames per object (fibonacci, N = 24):\n")
+    print("| object | same choice | pruned right (ADD-S < 0.1d) | unpruned right | ms pruned | ms unpruned |")
+    print("|---|---|---|---|---|---|")
+    total = same_total = 0
+    for model in objects:
+        models = {model.obj_id: model}
+        points, _ = sample_points(model, 2000, 0)
+        pruned = MultiStartICP({"base": "refiners.projective_icp", "starts": "fibonacci", "n": 24, **extra})
+        full = MultiStartICP({"base": "refiners.projective_icp", "starts": "fibonacci", "n": 24, **extra, **UNPRUNED})
+        same = ok_pruned = ok_full = 0
+        ms = {"pruned": [], "full": []}
+        for i in range(frames):
+            case = make_case(model, 100 + i, noise)
+            outs = {}
+            for name, stage in (("pruned", pruned), ("full", full)):
+                t0 = time.process_time()
+                outs[name] = stage.refine(frame=case.frame, hypotheses=[case.hypothesis], models=models)[0]
+                ms[name].append(1e3 * (time.process_time() - t0))
+            same += same_pose(outs["pruned"].cam_from_obj, outs["full"].cam_from_obj, model)
+            ok_pruned += errors(model, outs["pruned"].cam_from_obj, case.gt, points)[0] < 0.1
+            ok_full += errors(model, outs["full"].cam_from_obj, case.gt, points)[0] < 0.1
+        total += frames
+        same_total += same
+        print(f"| {model.name} | {same / frames:.0%} | {ok_pruned / frames:.0%} | {ok_full / frames:.0%} | "
+              f"{statistics.median(ms['pruned']):.0f} | {statistics.median(ms['full']):.0f} |")  # fmt: skip
+    print(f"\nall objects: the pruned choice is the unpruned one in {same_total}/{total} = {same_total / total:.0%}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=6, help="frames per object")
@@ -135,6 +180,13 @@ def main() -> None:
     parser.add_argument("--profile", action="store_true", help="cProfile the projective variant")
     parser.add_argument("--icp-params", type=json.loads, default={}, help="JSON params of the projective base")
     parser.add_argument("--multistart-params", type=json.loads, default={}, help="JSON params of the multi-start")
+    parser.add_argument(
+        "--agreement",
+        type=int,
+        default=0,
+        metavar="FRAMES",
+        help="also report, over FRAMES frames per object, how often the pruned choice is the unpruned one",
+    )
     parser.add_argument(
         "--no-worker-setup", action="store_true", help="skip the bench workers' thread and allocator set-up"
     )
@@ -187,6 +239,9 @@ def main() -> None:
             f"| {name} | {label} | {n_starts} | {sec * 1e3:.1f} | {cpu_s * 1e3:.1f} | {ratio:.1f} | {adds:.0%} | "
             f"{strict:.0%} |"
         )
+
+    if args.agreement:
+        print_agreement(objects, args.agreement, args.noise, args.multistart_params)
 
     if args.profile:
         model = objects[0]

@@ -54,7 +54,7 @@ from _paper000_common import (
 
 from posekit.metrics.pose_errors import centroid_error
 from posekit.plugins.estimators.bbox_center import BBoxCenterEstimator
-from posekit.plugins.refiners.multistart_icp import MultiStartICP, _best, select_start, start_poses
+from posekit.plugins.refiners.multistart_icp import MultiStartICP, select_start, start_poses
 from posekit.registration import IcpBatchResult, projective_icp_batch
 from posekit.types import ObjectModel, PoseHypothesis
 
@@ -112,7 +112,7 @@ def choose_batched(
     (the defaults): the single start rides first in every trial's group; each step of the refiner's
     ``level_schedule`` runs all the groups as one kernel call, then each group is pruned by the
     refiner's ``_best``; the final
-    choice is the refiner's ``select_start``. Returns (4, 4) per set.
+    choice is the refiner's ``select_start`` with its explained shares. Returns (4, 4) per set.
     """
     p = stage.params
     model = case.model
@@ -132,7 +132,7 @@ def choose_batched(
             break
         current = []
         for part in parts:
-            rest = _best(part.take(np.arange(1, len(part))), stage.guard, p.relative_inlier_fraction, n_keep)
+            rest = stage.survivors(part.take(np.arange(1, len(part))), n_keep)
             current.append(part.cam_from_obj[np.concatenate([[0], rest + 1])])
     chosen = []
     for part in parts:
@@ -140,7 +140,10 @@ def choose_batched(
         if math.isfinite(e0) and e0 <= p.delta_e and r0 >= stage.guard:
             chosen.append(part.cam_from_obj[0])
             continue
-        best, _ = select_start(part.error, part.inlier_ratio, stage.guard, p.relative_inlier_fraction)
+        explained = stage._explained(scene, model, part.cam_from_obj, hyp)
+        best, _ = select_start(
+            part.error, part.inlier_ratio, stage.guard, p.relative_inlier_fraction, explained, p.relative_explained
+        )
         chosen.append(part.cam_from_obj[best])
     return chosen
 

@@ -5,6 +5,7 @@
 - :mod:`.steps`: point-to-plane Gauss-Newton and point-to-point (Kabsch) steps, trust region;
 - :mod:`.visibility`: self-occlusion tests of model samples;
 - :mod:`.scoring`: e(T) of paper 000 eq. (3), the inlier ratio and pose diagnostics;
+- :mod:`.coverage`: the share of the object's scene pixels a posed model explains (the other side);
 - :mod:`.samples`: cached model surface samples;
 - :mod:`.regions`: scene regions of point-cloud ICPs and hypothesis grouping;
 - :mod:`.projective`: the batched pyramidal projective ICP kernel and its parameters.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 from posekit.registration.association import Association, LevelSamples, associate, pixel_indices
 from posekit.registration.closest import ClosestSampleGrid, nearest_facing
+from posekit.registration.coverage import explained_fraction, level_mask
 from posekit.registration.projective import (
     ProjectiveIcpSettings,
     ProjectiveRefiner,
@@ -85,12 +87,14 @@ __all__ = [
     "crop_intrinsics",
     "detection_mask",
     "diagnostics_from",
+    "explained_fraction",
     "fast_normals",
     "fit_metrics",
     "group_by_region",
     "group_hypotheses",
     "hypothesis_window",
     "kabsch_batch",
+    "level_mask",
     "level_point_count",
     "nearest_facing",
     "pixel_indices",

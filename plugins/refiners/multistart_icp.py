@@ -23,7 +23,10 @@ from posekit.registration import (
     ModelSampleCache,
     ProjectiveIcpSettings,
     ProjectiveRefiner,
+    ScenePyramid,
     detection_mask,
+    explained_fraction,
+    level_mask,
     projective_icp_batch,
     score_poses,
     unchanged_hypothesis,
@@ -92,6 +95,17 @@ class MultiStartParams(StageParams):
         le=1,
         description="a candidate also needs an inlier ratio ≥ this × the best one's; 0 = paper 000's plain lowest e",
     )
+    relative_explained: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description="a candidate also needs a share of the object's scene pixels explained ≥ this × the best one's "
+        "(two-sided fit, projective base; 0.95 tried); 0 = off",
+    )
+    explained_delta_m: float = Field(
+        0.01, gt=0, description="a model sample explains a scene pixel within this depth difference, m"
+    )
+    explained_level: int = Field(1, ge=0, le=5, description="pyramid level the explained share is counted on")
     include_initial: bool = Field(True, description="the single-start result competes with the starts")
     speculative: bool = Field(
         True, description="run the single start in the same batch as the starts (projective base; the same results)"
@@ -153,22 +167,32 @@ def _passing(error: np.ndarray, inlier_ratio: np.ndarray, min_inlier_fraction: f
 
 
 def select_start(
-    error: np.ndarray, inlier_ratio: np.ndarray, min_inlier_fraction: float, relative: float = 0.0
+    error: np.ndarray,
+    inlier_ratio: np.ndarray,
+    min_inlier_fraction: float,
+    relative: float = 0.0,
+    explained: np.ndarray | None = None,
+    relative_explained: float = 0.0,
 ) -> tuple[int, bool]:
     """Index of the chosen candidate and whether it passed the guard.
 
     The lowest finite e among the candidates whose inlier ratio reaches both
-    ``min_inlier_fraction`` and ``relative`` × the best candidate's ratio; when none qualifies,
-    the highest inlier ratio (ties: lowest e, then lowest index).
+    ``min_inlier_fraction`` and ``relative`` × the best candidate's ratio and, with ``explained``,
+    whose explained share reaches ``relative_explained`` × the best such candidate's; when none
+    qualifies, the highest inlier ratio (ties: lowest e, then lowest index).
 
     Args:
         error: (C,) e of eq. (3), inf when undefined.
         inlier_ratio: (C,) inliers / visible samples.
         min_inlier_fraction: absolute guard.
         relative: relative guard in [0, 1].
+        explained: (C,) share of the object's scene pixels each candidate explains, or None.
+        relative_explained: relative guard on it in [0, 1].
     """
     err = np.where(np.isfinite(error), error, np.inf)
     passed = _passing(err, inlier_ratio, min_inlier_fraction, relative)
+    if explained is not None and relative_explained > 0 and np.any(passed):
+        passed &= explained >= relative_explained * float(np.max(explained[passed]))
     idx = np.arange(len(err))
     if np.any(passed):
         order = np.lexsort((idx, err, ~passed))
@@ -325,12 +349,30 @@ class MultiStartICP(Refiner):
             iters = np.concatenate([[single_iters], iters])
             conv = np.concatenate([single.converged, conv])
             labels = np.concatenate([[-1], labels])
-        best, guard = select_start(errors, ratios, self.guard, p.relative_inlier_fraction)
+        explained = self._explained(scene, model, poses, hyp)
+        best, guard = select_start(
+            errors, ratios, self.guard, p.relative_inlier_fraction, explained, p.relative_explained
+        )
         return self._finish(
             hyp, poses[best], float(errors[best]), float(ratios[best]), int(iters[best]), bool(conv[best]), guard,
             e_single=e0 if np.isfinite(e0) else None, start_index=int(labels[best]), n_starts=len(starts),
-            kept=len(keep),
+            kept=len(keep), explained=None if explained is None else float(explained[best]),
         )  # fmt: skip
+
+    def _explained(
+        self, scene: ScenePyramid, model: ObjectModel, poses: np.ndarray, hyp: PoseHypothesis
+    ) -> np.ndarray | None:
+        """(C,) share of the object's scene pixels each candidate pose explains, or None when off."""
+        p: MultiStartParams = self.params  # type: ignore[assignment]
+        if p.relative_explained <= 0:
+            return None
+        level = min(p.explained_level, scene.levels - 1)
+        mask = detection_mask(hyp, True)
+        region = None
+        if mask is not None:
+            k = scene.intrinsics[level]
+            region = level_mask(mask, scene.origin, (k.height, k.width), level)
+        return explained_fraction(scene, level, model, poses, delta_m=p.explained_delta_m, region=region)
 
     def level_schedule(self) -> list[tuple[int, ProjectiveIcpSettings, int | None]]:
         """The coarse-to-fine steps of the projective base: (level, kernel params, survivors kept after it).
@@ -365,7 +407,6 @@ class MultiStartICP(Refiner):
         Returns the finest level's result for the survivors, their indices into ``poses`` and
         their iterations summed over the levels.
         """
-        p: MultiStartParams = self.params  # type: ignore[assignment]
         idx = np.arange(len(poses))
         iters = np.zeros(len(poses), dtype=np.int64)
         current = poses
@@ -375,12 +416,16 @@ class MultiStartICP(Refiner):
             if n_keep is None:
                 return res, idx, iters
             if protect_first:
-                rest = _best(res.take(np.arange(1, len(idx))), self.guard, p.relative_inlier_fraction, n_keep)
-                chosen = np.concatenate([[0], rest + 1])
+                chosen = np.concatenate([[0], self.survivors(res.take(np.arange(1, len(idx))), n_keep) + 1])
             else:
-                chosen = _best(res, self.guard, p.relative_inlier_fraction, n_keep)
+                chosen = self.survivors(res, n_keep)
             idx, iters, current = idx[chosen], iters[chosen], res.cam_from_obj[chosen]
         raise AssertionError("no level to run")
+
+    def survivors(self, result: IcpBatchResult, keep: int) -> np.ndarray:
+        """Indices of the ``keep`` results that go on to the next step (guards passed first, then lowest e)."""
+        p: MultiStartParams = self.params  # type: ignore[assignment]
+        return _best(result, self.guard, p.relative_inlier_fraction, keep)
 
     def _refine_generic(
         self, frame: Frame, hyp: PoseHypothesis, model: ObjectModel, index: int, models: Models

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import trimesh
+from box_scene import GT, INTR, MODEL, WALL
 
 from posekit.errors import InputError
 from posekit.geometry.render import render_scene
-from posekit.geometry.se3 import axis_angle_to_matrix, from_euler_xyz_deg, make_transform, rotation_angle_deg
+from posekit.geometry.se3 import axis_angle_to_matrix, rotation_angle_deg
 from posekit.registration import (
     ModelSampleCache,
     ProjectiveIcpSettings,
@@ -20,13 +20,8 @@ from posekit.registration import (
     score_poses,
     window_radius,
 )
-from posekit.types import CameraIntrinsics, Frame, ObjectModel
+from posekit.types import Frame, ObjectModel
 
-INTR = CameraIntrinsics(fx=300.0, fy=300.0, cx=159.5, cy=119.5, width=320, height=240)
-GT = make_transform(from_euler_xyz_deg([25.0, -35.0, 10.0]), [0.005, -0.01, 0.45])
-BOX = trimesh.creation.box(extents=(0.09, 0.06, 0.035))
-MODEL = ObjectModel.from_arrays(1, BOX.vertices, BOX.faces)
-WALL = (np.array([[-1, -1, 0.6], [1, -1, 0.6], [1, 1, 0.6], [-1, 1, 0.6]], float), np.array([[0, 1, 2], [0, 2, 3]]))
 DEPTH = render_scene(INTR, [(MODEL, GT)], background=[WALL]).depth
 FRAME = Frame(rgb=None, depth=DEPTH, intrinsics=INTR)
 SAMPLES = ModelSampleCache(0, 3000).get(MODEL)
