@@ -294,19 +294,24 @@ class _Background:
             n = h * w
             rgb = tex.remap(maps[0], maps[1]).reshape(n, 3)
             return rgb, np.full(n, tex.specular, np.float32), np.full(n, tex.shininess, np.float32)
-        k = len(group)
-        rgb = np.empty((k, 3), dtype=np.float32)
-        ks = np.empty(k, dtype=np.float32)
-        shin = np.empty(k, dtype=np.float32)
         flat = np.arange(h * w) if isinstance(pixels, slice) else pixels
+        # the pixels in group order (stable: ascending within a group), so that each group is a slice
+        order = np.argsort(group.astype(np.int16 if len(self.group_uv) < 32768 else np.int64), kind="stable")
+        ends = np.cumsum(np.bincount(group, minlength=len(self.group_uv)))
+        rows, cols = np.divmod(flat[order], w)
+        x_all, y_all, tz_all = xs[cols], ys[rows], t[flat[order]]
+        by_group = np.empty((len(group), 3), dtype=np.float32)  # colours in group order
         for g, (tex, alpha, beta) in zip(present, coefs, strict=True):
-            sel: slice | np.ndarray = slice(None) if len(present) == 1 else np.flatnonzero(group == g)
-            idx = flat[sel]
-            x, y, tz = xs[idx % w], ys[idx // w], t[idx]
+            part = slice(int(ends[g - 1]) if g > 0 else 0, int(ends[g]))
+            x, y, tz = x_all[part], y_all[part], tz_all[part]
             maps = [
                 np.float32(alpha[c]) + tz * (beta[c, 0] * x + beta[c, 1] * y + beta[c, 2]).astype(np.float32)
                 for c in range(2)
             ]
-            rgb[sel] = tex.sample_texels(maps[0], maps[1])
-            ks[sel], shin[sel] = tex.specular, tex.shininess
-        return rgb, ks, shin
+            by_group[part] = tex.sample_texels(maps[0], maps[1])
+        back = np.empty(len(order), dtype=np.int64)  # pixel → its place in group order
+        back[order] = np.arange(len(order))
+        rgb = np.take(by_group, back, axis=0)  # a row gather: 4× faster than scattering rows
+        specular = np.array([t_.specular for t_ in self.textures], dtype=np.float32)[self.group_surface]
+        shininess = np.array([t_.shininess for t_ in self.textures], dtype=np.float32)[self.group_surface]
+        return rgb, specular[group], shininess[group]
