@@ -54,7 +54,7 @@ from _paper000_common import (
 
 from posekit.metrics.pose_errors import centroid_error
 from posekit.plugins.estimators.bbox_center import BBoxCenterEstimator
-from posekit.plugins.refiners.multistart_icp import MultiStartICP, select_start, start_poses
+from posekit.plugins.refiners.multistart_icp import MultiStartICP, select_start
 from posekit.registration import IcpBatchResult, projective_icp_batch
 from posekit.types import ObjectModel, PoseHypothesis
 
@@ -121,7 +121,7 @@ def choose_batched(
     scene = stage.base.scene_for(case.frame, model, init, hyp)
     assert scene is not None
     run = functools.partial(projective_icp_batch, scene, None, None, pts, nrm, model=model)
-    current = [np.concatenate([init, start_poses(hyp.cam_from_obj, rots, model.center)]) for rots in rotation_sets]
+    current = [np.concatenate([init, stage.place_starts(case.frame, hyp, model, rots)]) for rots in rotation_sets]
     parts: list[IcpBatchResult] = []
     for lvl, params, n_keep in stage.level_schedule():
         sizes = [len(c) for c in current]

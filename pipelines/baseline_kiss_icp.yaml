@@ -2,8 +2,11 @@ name: baseline_kiss_icp
 description: >
   Peer baseline: KISS-ICP (point-to-point, robust kernel, voxel hash map) inside the same
   Fibonacci multi-start (N = 24) and initialisation as paper 000; depth-cluster detector.
+  The starts sit behind the detection mask's 3-D centroid (posekit's start_position: mask_centroid;
+  the box-centre position is 5-15 cm off for tools and boxes, beyond the ICP's basin).
 nodes:
   detect: {uses: detectors.depth_clusters}
   init:   {uses: estimators.bbox_center, inputs: [detect]}
-  refine: {uses: refiners.multistart_icp, inputs: [init], params: {base: refiners.kiss_icp, starts: fibonacci, n: 24}}
+  refine: {uses: refiners.multistart_icp, inputs: [init], params: {base: refiners.kiss_icp, starts: fibonacci, n: 24,
+                  start_position: mask_centroid, centroid_push: 0.25}}
   grasp:  {uses: graspers.principal_axis, inputs: [refine], params: {max_width_m: 0.12}}

@@ -4,8 +4,11 @@ description: >
   Paper 000 (Foussereau et al.): box-centre initialisation (eq. 2), Fibonacci multi-start
   (eq. 4-5, N = 24, run when e > 1e-6) around the multi-scale projective point-to-plane ICP,
   principal-axis grasp; oracle detector (GT boxes and masks).
+  The starts sit behind the detection mask's 3-D centroid (posekit's start_position: mask_centroid;
+  the box-centre position is 5-15 cm off for tools and boxes, beyond the ICP's basin).
 nodes:
   detect: {uses: detectors.ground_truth}
   init:   {uses: estimators.bbox_center, inputs: [detect]}
-  refine: {uses: refiners.multistart_icp, inputs: [init], params: {base: refiners.projective_icp, starts: fibonacci, n: 24}}
+  refine: {uses: refiners.multistart_icp, inputs: [init], params: {base: refiners.projective_icp, starts: fibonacci, n: 24,
+                  start_position: mask_centroid, centroid_push: 0.25}}
   grasp:  {uses: graspers.principal_axis, inputs: [refine], params: {max_width_m: 0.12}}

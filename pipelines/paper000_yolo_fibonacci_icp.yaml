@@ -5,8 +5,11 @@ description: >
   cut-and-paste data (§ III-A; posekit's nano model, models/retail-fallen/detector), box-centre
   initialisation (eq. 2), Fibonacci multi-start (eq. 4-5, N = 24, run when e > 1e-6) around the
   multi-scale projective point-to-plane ICP, principal-axis grasp.
+  The starts sit behind the detection mask's 3-D centroid when the detector gives masks
+  (posekit's start_position: mask_centroid), else at the box-centre position.
 nodes:
   detect: {uses: detectors.yolo_onnx, params: {model_path: models/retail-fallen/detector}}
   init:   {uses: estimators.bbox_center, inputs: [detect]}
-  refine: {uses: refiners.multistart_icp, inputs: [init], params: {base: refiners.projective_icp, starts: fibonacci, n: 24}}
+  refine: {uses: refiners.multistart_icp, inputs: [init], params: {base: refiners.projective_icp, starts: fibonacci, n: 24,
+                  start_position: mask_centroid, centroid_push: 0.25}}
   grasp:  {uses: graspers.principal_axis, inputs: [refine], params: {max_width_m: 0.12}}

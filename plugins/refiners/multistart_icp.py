@@ -34,7 +34,14 @@ from posekit.registration import (
 from posekit.stages import Models, Refiner, StageParams
 from posekit.types import Frame, ObjectModel, PoseDiagnostics, PoseHypothesis
 
-__all__ = ["MultiStartICP", "MultiStartParams", "fibonacci_rotations", "select_start", "start_poses"]
+__all__ = [
+    "MultiStartICP",
+    "MultiStartParams",
+    "centroid_start_poses",
+    "fibonacci_rotations",
+    "select_start",
+    "start_poses",
+]
 
 
 #: 180° turns about the object's x, y and z axes (``starts: flips``), applied on the right of the seed.
@@ -106,6 +113,14 @@ class MultiStartParams(StageParams):
         0.01, gt=0, description="a model sample explains a scene pixel within this depth difference, m"
     )
     explained_level: int = Field(1, ge=0, le=5, description="pyramid level the explained share is counted on")
+    start_position: Literal["hypothesis", "mask_centroid"] = Field(
+        "hypothesis",
+        description="where the starts put the model centre: the hypothesis's (paper 000), or behind the detection "
+        "mask's 3-D centroid",
+    )
+    centroid_push: float = Field(
+        0.5, ge=0, le=2, description="mask_centroid: the centre lies this × the half depth extent behind the centroid"
+    )
     include_initial: bool = Field(True, description="the single-start result competes with the starts")
     speculative: bool = Field(
         True, description="run the single start in the same batch as the starts (projective base; the same results)"
@@ -156,6 +171,33 @@ def start_poses(cam_from_obj: np.ndarray, rotations: np.ndarray, center_obj: np.
     out = np.zeros((len(rotations), 4, 4))
     out[:, :3, :3] = rotations
     out[:, :3, 3] = centre_cam - rotations @ center_obj
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def centroid_start_poses(
+    rotations: np.ndarray, model: ObjectModel, frame: Frame, mask: np.ndarray, push: float = 0.5
+) -> np.ndarray | None:
+    """(S, 4, 4) poses with the given rotations whose model centre lies behind the mask's 3-D centroid.
+
+    The visible surface's mean point lies in front of the centre: each start's centre is pushed
+    from the centroid along its ray by ``push`` × its rotation's half depth extent. None when the
+    mask has no depth.
+    """
+    assert frame.depth is not None
+    rows, cols = np.nonzero(mask & (frame.depth > 0))
+    if len(rows) == 0:
+        return None
+    k = frame.intrinsics
+    z = frame.depth[rows, cols].astype(np.float64)
+    centroid = np.array([float(((cols - k.cx) / k.fx * z).mean()), float(((rows - k.cy) / k.fy * z).mean()),
+                         float(z.mean())])  # fmt: skip
+    ray = centroid / np.linalg.norm(centroid)
+    half_depth = 0.5 * np.abs(rotations[:, 2, :]) @ model.bbox_size  # (S,) half extents along the optical axis
+    centres = centroid + push * half_depth[:, None] * ray
+    out = np.zeros((len(rotations), 4, 4))
+    out[:, :3, :3] = rotations
+    out[:, :3, 3] = centres - rotations @ model.center
     out[:, 3, 3] = 1.0
     return out
 
@@ -271,6 +313,21 @@ class MultiStartICP(Refiner):
             return fibonacci_rotations(p.n, 1, axis=symmetric_axis, rng=None)
         return fibonacci_rotations(p.n, p.roll_samples, axis=p.axis, rng=np.random.default_rng(self.seed))
 
+    def _starts(self, frame: Frame, hyp: PoseHypothesis, model: ObjectModel, index: int) -> np.ndarray:
+        """(S, 4, 4) start poses of hypothesis ``index``."""
+        return self.place_starts(frame, hyp, model, self.start_rotations(model, frame, index, hyp.cam_from_obj[:3, :3]))
+
+    def place_starts(self, frame: Frame, hyp: PoseHypothesis, model: ObjectModel, rotations: np.ndarray) -> np.ndarray:
+        """(S, 4, 4) poses of ``rotations`` (S, 3, 3) at the hypothesis's position, or the mask centroid's
+        (``start_position``)."""
+        p: MultiStartParams = self.params  # type: ignore[assignment]
+        mask = detection_mask(hyp, True)
+        if p.start_position == "mask_centroid" and mask is not None and frame.depth is not None:
+            placed = centroid_start_poses(rotations, model, frame, mask, p.centroid_push)
+            if placed is not None:
+                return placed
+        return start_poses(hyp.cam_from_obj, rotations, model.center)
+
     # -- refine -------------------------------------------------------------------------------
 
     def refine(self, *, frame: Frame, hypotheses: list[PoseHypothesis], models: Models) -> list[PoseHypothesis]:
@@ -321,8 +378,7 @@ class MultiStartICP(Refiner):
         scene = base.scene_for(frame, model, init, hyp)
         if scene is None:
             return unchanged_hypothesis(hyp, "the model's window is outside the image or behind the camera")
-        starts = start_poses(hyp.cam_from_obj, self.start_rotations(model, frame, index, hyp.cam_from_obj[:3, :3]),
-                             model.center)  # fmt: skip
+        starts = self._starts(frame, hyp, model, index)
         run = functools.partial(projective_icp_batch, scene, None, None, pts, nrm, params=icp, model=model)
         if p.speculative:  # the single start rides along with the starts; its result is the same
             res, idx, iters_all = self._coarse_to_fine(run, np.concatenate([init, starts]), protect_first=True)
@@ -445,8 +501,7 @@ class MultiStartICP(Refiner):
                 hyp, single[0].cam_from_obj, e0, r0, s_iters, s_conv is not False, True,
                 e_single=e0, start_index=-1, n_starts=0,
             )  # fmt: skip
-        starts = start_poses(hyp.cam_from_obj, self.start_rotations(model, frame, index, hyp.cam_from_obj[:3, :3]),
-                             model.center)  # fmt: skip
+        starts = self._starts(frame, hyp, model, index)
         start_hyps = [hyp.with_pose(s) for s in starts]
         refined = self.base.refine(frame=frame, hypotheses=start_hyps, models=models)
         if len(refined) != len(start_hyps):

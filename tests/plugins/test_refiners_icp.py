@@ -26,7 +26,13 @@ from posekit.geometry.se3 import (
 )
 from posekit.geometry.sphere import fibonacci_sphere
 from posekit.plugins.refiners.kiss_icp_refiner import KissICP
-from posekit.plugins.refiners.multistart_icp import MultiStartICP, fibonacci_rotations, select_start, start_poses
+from posekit.plugins.refiners.multistart_icp import (
+    MultiStartICP,
+    centroid_start_poses,
+    fibonacci_rotations,
+    select_start,
+    start_poses,
+)
 from posekit.plugins.refiners.open3d_icp import Open3dICP
 from posekit.plugins.refiners.point_to_point_icp import PointToPointICP
 from posekit.plugins.refiners.projective_icp import ProjectiveICP, ProjectiveIcpParams
@@ -411,3 +417,33 @@ def test_occlusion_rays_agree_with_the_rendered_zbuffer() -> None:
     )
     assert np.mean(rays[facing] == render[facing]) > 0.95  # they differ only next to the occluding edges
     assert (~rays[1][facing[1]]).sum() > 20  # the second view does hide samples
+
+
+def test_centroid_starts_sit_behind_the_mask_centroid() -> None:
+    rotations = np.stack([GT[:3, :3], from_euler_xyz_deg([0.0, 90.0, 0.0]) @ GT[:3, :3]])
+    placed = centroid_start_poses(rotations, MODEL, NOISY.frame, NOISY.detection.mask, push=0.25)
+    assert placed is not None
+    np.testing.assert_allclose(placed[:, :3, :3], rotations)
+    centres = placed[:, :3, :3] @ MODEL.center + placed[:, :3, 3]
+    # within 2 cm: the visible part of the L has its centroid off the box centre, well inside the 5 cm basin
+    assert np.linalg.norm(centres[0] - (GT[:3, :3] @ MODEL.center + GT[:3, 3])) < 0.02
+    ray = centres[0] / np.linalg.norm(centres[0])
+    assert (centres[1] - centres[0]) @ ray != pytest.approx(0.0)  # each rotation's own push along the ray
+    no_depth = dataclasses.replace(NOISY.frame, depth=np.zeros_like(NOISY.frame.depth))
+    assert centroid_start_poses(rotations, MODEL, no_depth, NOISY.detection.mask) is None
+
+
+def test_mask_centroid_starts_recover_a_hypothesis_far_off_the_object() -> None:
+    """The box-centre position can be 5–15 cm off an elongated part: beyond the δd = 5 cm basin of
+    every start placed there, not of starts placed at the mask's centroid."""
+    far = GT.copy()
+    far[:3, 3] += [0.0, 0.0, 0.09]  # 9 cm behind the object
+    hyp = _hyps(NOISY, [far])
+    plain = MultiStartICP({"n": 8}).refine(frame=NOISY.frame, hypotheses=hyp, models={1: MODEL})[0]
+    placed = MultiStartICP({"n": 8, "start_position": "mask_centroid"}).refine(
+        frame=NOISY.frame, hypotheses=hyp, models={1: MODEL}
+    )[0]
+    t_plain, _ = _errors(plain.cam_from_obj)
+    t_placed, r_placed = _errors(placed.cam_from_obj)
+    assert t_plain > 20.0
+    assert t_placed < 3.0 and r_placed < 2.0
