@@ -226,8 +226,7 @@ class TemplateMatchDetector(Detector):
         )
         support: Literal["auto", "depth", "extrinsics"] = Field(
             "auto",
-            description="the line's plane: the base z = 0 if 10 % of the depth lies on it, else fitted to the depth; "
-            "always fitted; or the base z = 0",
+            description="line plane: base z = 0 if 10 % of the depth is on it, else fitted (auto); fitted; base z = 0",
         )
         support_inlier_m: float = Field(0.005, gt=0, description="RANSAC inlier distance of the line's plane, m")
         support_distance_m: float = Field(

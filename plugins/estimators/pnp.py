@@ -177,8 +177,7 @@ class PnPEstimator(Estimator):
         ransac_confidence: float = Field(0.99, gt=0, lt=1, description="RANSAC confidence (OpenCV's default)")
         rescore_inliers: bool = Field(
             True,
-            description="inliers: every keypoint the RANSAC pose reprojects within the threshold, not only its best "
-            "sample's consensus (one local optimisation, Chum et al. 2003)",
+            description="RANSAC inliers: every keypoint its pose reprojects within the threshold (Chum et al. 2003 LO)",
         )
         keypoint_names: tuple[str, ...] | None = Field(
             None, description="subset and order of the model's keypoint_names (None: all, as the paper's five)"

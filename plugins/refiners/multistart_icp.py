@@ -106,8 +106,7 @@ class MultiStartParams(StageParams):
         0.0,
         ge=0,
         le=1,
-        description="a candidate also needs a share of the object's scene pixels explained ≥ this × the best one's "
-        "(two-sided fit, projective base; 0.95 tried); 0 = off",
+        description="a candidate also explains ≥ this × the best one's share of the object pixels (two-sided); 0 = off",
     )
     explained_delta_m: float = Field(
         0.01, gt=0, description="a model sample explains a scene pixel within this depth difference, m"
