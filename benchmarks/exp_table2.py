@@ -22,7 +22,11 @@ bottom         upside down  80°        the bottom, from above
 **Pipeline.** The GT visible box and mask (oracle detection, as the ``_gt`` pipelines) →
 ``estimators.bbox_center`` (eq. 2; standing/fallen from the box's h/w) → one of:
 
-* *Initial*: ``refiners.projective_icp`` alone, the settings of ``pipelines/paper000_single_icp.yaml``;
+* *Initial, bare*: ``refiners.projective_icp`` alone as the paper describes it, every posekit
+  addition off (:data:`BARE_ICP`: trust region, free-space pull, self-occlusion test, grazing limit);
+  this is the paper's "Initial" row;
+* *Initial*: ``refiners.projective_icp`` alone, the settings of ``pipelines/paper000_single_icp.yaml``
+  (posekit's enhanced single start);
 * *Fibonacci N = 24*: ``refiners.multistart_icp`` with ``starts: fibonacci, n: 24`` (``paper000_fibonacci_icp``);
 * *Randomized N = 24*: the same with ``starts: random`` (seeded by the noise seed);
 * *Fibonacci, lowest e only* (ablation): Fibonacci choosing the start with the lowest e of eq. (3)
@@ -92,10 +96,23 @@ PAPER = {
 }
 
 
+#: The projective ICP as paper 000 describes it: every posekit addition switched off (trust region,
+#: silhouette pull, self-occlusion test, grazing limit on the inlier ratio; the mask is off already).
+BARE_ICP = {
+    "max_step_rad": None,
+    "max_step_m": None,
+    "silhouette_weight": 0.0,
+    "zbuffer": False,
+    "max_grazing_deg": None,
+    "use_detection_mask": False,
+}
+
+
 def methods(seed: int, extra: dict[str, Any]) -> dict[str, Refiner]:
     """The refiners compared, built as the paper-000 pipelines build them (``seed`` for the random starts)."""
     fib = {"base": "refiners.projective_icp", "starts": "fibonacci", "n": 24, **extra}
     return {
+        "Initial, bare (paper 000's ICP)": ProjectiveICP(BARE_ICP),
         "Initial (single ICP)": ProjectiveICP(),
         "Fibonacci N=24": MultiStartICP(fib, seed=0),
         "Randomized N=24": MultiStartICP({**fib, "starts": "random"}, seed=seed),
@@ -147,7 +164,7 @@ def run(seeds: int, extra: dict[str, Any]) -> dict[str, Any]:
                     }
                 )
             print(
-                f"  {view:12s} seed {seed}: " + "  ".join(f"{r['class']} {r['method']}" for r in records[-4:]),
+                f"  {view:12s} seed {seed}: " + "  ".join(f"{r['class']} {r['method']}" for r in records[-5:]),
                 flush=True,
             )
     return {"records": records}
