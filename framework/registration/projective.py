@@ -96,12 +96,12 @@ class ProjectiveIcpSettings(BaseModel):
     )
     silhouette_finest: bool = Field(False, description="apply the free-space pull at the finest level too")
     max_step_rad: float | None = Field(
-        0.1,
+        0.3,
         gt=0,
         description="trust region: cap on the rotation of one step, rad; None = plain Gauss-Newton (paper 000)",
     )
     max_step_m: float | None = Field(
-        0.01, gt=0, description="trust region: cap on the translation of one step, metres; None = off (paper 000)"
+        0.03, gt=0, description="trust region: cap on the translation of one step, metres; None = off (paper 000)"
     )
     face_normals: bool = Field(
         True, description="sample normals from the triangles, not the (edge-averaged) vertex normals"
