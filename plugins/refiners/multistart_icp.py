@@ -374,10 +374,11 @@ class MultiStartICP(Refiner):
         base: ProjectiveRefiner = self.base  # type: ignore[assignment]
         pts, nrm = base.model_samples(model)
         init = np.asarray(hyp.cam_from_obj)[None]
-        scene = base.scene_for(frame, model, init, hyp)
+        starts = self._starts(frame, hyp, model, index)
+        # the window covers the starts too: placed at the mask's centroid, they can be far from the hypothesis
+        scene = base.scene_for(frame, model, np.concatenate([init, starts]), hyp)
         if scene is None:
             return unchanged_hypothesis(hyp, "the model's window is outside the image or behind the camera")
-        starts = self._starts(frame, hyp, model, index)
         run = functools.partial(projective_icp_batch, scene, None, None, pts, nrm, params=icp, model=model)
         if p.speculative:  # the single start rides along with the starts; its result is the same
             res, idx, iters_all = self._coarse_to_fine(run, np.concatenate([init, starts]), protect_first=True)
