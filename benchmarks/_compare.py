@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -47,6 +48,12 @@ def sources(before: Path | None) -> dict[str, dict[str, str]]:
     ``"this checkout"``; both with bytecode on, as a user's install."""
     envs = {"this checkout": source_env(None, bytecode=True)}
     return envs if before is None else {"before": source_env(before, bytecode=True), **envs}
+
+
+def add_comparison_args(parser: argparse.ArgumentParser) -> None:
+    """``--source OLD_CHECKOUT`` (measured in the same rounds) and ``--out FILE`` (the table as Markdown)."""
+    parser.add_argument("--source", type=Path, default=None, help="another checkout, measured in the same rounds")
+    parser.add_argument("--out", type=Path, default=None, help="also write the table here (Markdown)")
 
 
 def emit(lines: list[str], out: Path | None) -> None:

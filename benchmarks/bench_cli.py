@@ -25,7 +25,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from _compare import emit, source_env
+from _compare import add_comparison_args, emit, source_env
 
 ROOT = Path(__file__).resolve().parents[1]
 GOALS_S = {"--help": 0.3, "plugins": 0.8, "validate": 0.8}
@@ -74,9 +74,8 @@ def table(label: str, samples: dict[str, list[float]], base: dict[str, list[floa
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=15, help="rounds; each runs every command once")
-    parser.add_argument("--source", type=Path, default=None, help="another checkout, measured in the same rounds")
+    add_comparison_args(parser)
     parser.add_argument("--no-bytecode", action="store_true", help="recompile every module on every run")
-    parser.add_argument("--out", type=Path, default=None, help="also write the tables here (Markdown)")
     args = parser.parse_args()
 
     sources = {"this checkout": source_env(None, bytecode=not args.no_bytecode)}

@@ -19,7 +19,7 @@ import tempfile
 import textwrap
 from pathlib import Path
 
-from _compare import WORKER_SETUP, emit, run_child
+from _compare import WORKER_SETUP, add_comparison_args, emit, run_child
 from _compare import sources as measured_sources
 
 GOAL_MS = 30.0
@@ -69,8 +69,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=8)
     parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--source", type=Path, default=None, help="another checkout, measured in the same rounds")
-    parser.add_argument("--out", type=Path, default=None, help="also write the table here (Markdown)")
+    add_comparison_args(parser)
     args = parser.parse_args()
 
     from posekit.datasets.synth import generate

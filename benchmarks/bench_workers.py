@@ -27,7 +27,7 @@ import tempfile
 import textwrap
 from pathlib import Path
 
-from _compare import ROOT, emit, run_child
+from _compare import ROOT, add_comparison_args, emit, run_child
 from _compare import sources as measured_sources
 
 CHILD = textwrap.dedent(
@@ -76,8 +76,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=10, help="frames per scene")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--pipeline", default="paper000_fibonacci_icp_gt")
-    parser.add_argument("--source", type=Path, default=None, help="another checkout, run in the same rounds")
-    parser.add_argument("--out", type=Path, default=None, help="also write the table here (Markdown)")
+    add_comparison_args(parser)
     args = parser.parse_args()
 
     from posekit.datasets.synth import generate

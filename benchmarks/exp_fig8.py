@@ -118,10 +118,11 @@ def choose_batched(
     model = case.model
     pts, nrm = stage.base.model_samples(model)
     init = np.asarray(hyp.cam_from_obj)[None]
-    scene = stage.base.scene_for(case.frame, model, init, hyp)
+    starts = [stage.place_starts(case.frame, hyp, model, rots) for rots in rotation_sets]
+    scene = stage.scene_for(case.frame, model, hyp, np.concatenate(starts))  # one window over every set's starts
     assert scene is not None
     run = functools.partial(projective_icp_batch, scene, None, None, pts, nrm, model=model)
-    current = [np.concatenate([init, stage.place_starts(case.frame, hyp, model, rots)]) for rots in rotation_sets]
+    current = [np.concatenate([init, s]) for s in starts]
     parts: list[IcpBatchResult] = []
     for lvl, params, n_keep in stage.level_schedule():
         sizes = [len(c) for c in current]

@@ -41,6 +41,7 @@ __all__ = [
     "on_support",
     "planar_frame",
     "planarity_rms_m",
+    "point_directions",
     "principal_directions",
     "principal_plane",
     "support_rectangle",
@@ -69,6 +70,12 @@ def principal_directions(centred: np.ndarray) -> np.ndarray:
     """
     _, vecs = np.linalg.eigh(centred.T @ centred)
     return vecs[:, ::-1].T
+
+
+def point_directions(points: np.ndarray, max_points: int = 4000) -> np.ndarray:
+    """(3, 3) :func:`principal_directions` of ``points: (N, 3)`` about their mean, from at most about
+    ``max_points`` of them (every k-th: thousands fix three axes)."""
+    return principal_directions(points[:: max(1, len(points) // max_points)] - column_mean(points))
 
 
 def _refine_plane(points: np.ndarray) -> np.ndarray:
@@ -194,7 +201,7 @@ def support_rectangle(point_map: np.ndarray, mask: np.ndarray) -> tuple[np.ndarr
     pts = point_map[box][labels[box] == largest]
     if len(pts) < 3:
         return np.eye(3)[:2], np.zeros(2), np.zeros(2)
-    vt = principal_directions(pts[:: max(1, len(pts) // 4000)] - column_mean(pts))
+    vt = point_directions(pts)
     coords = vt[:2] @ pts.T  # (2, N): reduced along contiguous rows
     lo, hi = coords.min(axis=1), coords.max(axis=1)
     order = np.argsort(lo - hi)  # largest spread first

@@ -14,7 +14,7 @@ from pydantic import Field
 
 from posekit.geometry.camera import depth_to_point_map
 from posekit.geometry.columns import column_mean
-from posekit.geometry.planes import principal_directions
+from posekit.geometry.planes import point_directions
 from posekit.geometry.segments import segment_settings, support_free_segments
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame, ObjectModel
@@ -103,7 +103,7 @@ class DepthClusterDetector(Detector):
     ) -> Detection | None:
         """The detection of one cluster: its points (n, 3), colours (n, 3) or None, (H, W) mask and (4,) box."""
         p = self.params
-        vt = principal_directions(pts[:: max(1, len(pts) // 4000)] - column_mean(pts))
+        vt = point_directions(pts)
         proj = vt[:2] @ pts.T  # (2, n): the extents are translation-free, so no centring
         extents = proj.max(axis=1) - proj.min(axis=1)
         ids = sorted(models)

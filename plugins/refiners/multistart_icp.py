@@ -316,6 +316,14 @@ class MultiStartICP(Refiner):
         """(S, 4, 4) start poses of hypothesis ``index``."""
         return self.place_starts(frame, hyp, model, self.start_rotations(model, frame, index, hyp.cam_from_obj[:3, :3]))
 
+    def scene_for(
+        self, frame: Frame, model: ObjectModel, hyp: PoseHypothesis, starts: np.ndarray
+    ) -> ScenePyramid | None:
+        """The projective base's scene pyramid over the hypothesis and ``starts`` (S, 4, 4): placed at the
+        mask's centroid, the starts can be far from the hypothesis. None when the window is empty."""
+        poses = np.concatenate([np.asarray(hyp.cam_from_obj)[None], starts])
+        return self.base.scene_for(frame, model, poses, hyp)  # type: ignore[attr-defined]
+
     def place_starts(self, frame: Frame, hyp: PoseHypothesis, model: ObjectModel, rotations: np.ndarray) -> np.ndarray:
         """(S, 4, 4) poses of ``rotations`` (S, 3, 3) at the hypothesis's position, or the mask centroid's
         (``start_position``)."""
@@ -375,8 +383,7 @@ class MultiStartICP(Refiner):
         pts, nrm = base.model_samples(model)
         init = np.asarray(hyp.cam_from_obj)[None]
         starts = self._starts(frame, hyp, model, index)
-        # the window covers the starts too: placed at the mask's centroid, they can be far from the hypothesis
-        scene = base.scene_for(frame, model, np.concatenate([init, starts]), hyp)
+        scene = self.scene_for(frame, model, hyp, starts)
         if scene is None:
             return unchanged_hypothesis(hyp, "the model's window is outside the image or behind the camera")
         run = functools.partial(projective_icp_batch, scene, None, None, pts, nrm, params=icp, model=model)
