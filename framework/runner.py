@@ -40,6 +40,8 @@ class FrameResult:
         errors: node -> error message, for nodes that failed, were skipped or timed out.
         node_outputs: every node's output list (None for nodes that did not finish).
         seconds: wall time of the whole frame.
+        diagnostics: node -> what the node recorded leaving out (:meth:`Stage.diagnose`), for the
+            nodes that recorded something.
     """
 
     frame_id: FrameId
@@ -52,6 +54,7 @@ class FrameResult:
     node_outputs: dict[str, list[Any] | None] = field(default_factory=dict)
     seconds: float = 0.0
     base_from_cam: np.ndarray | None = None
+    diagnostics: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -69,6 +72,7 @@ class FrameResult:
             "node_seconds": {k: round(v, 6) for k, v in self.node_seconds.items()},
             "seconds": round(self.seconds, 6),
             "errors": dict(self.errors),
+            "diagnostics": {k: list(v) for k, v in self.diagnostics.items()},
         }
 
     def _pose_dict(self, pose: PoseHypothesis) -> dict[str, Any]:
@@ -172,6 +176,9 @@ class Pipeline:
             seconds = time.perf_counter() - t0
             result.node_seconds[node_name] = seconds
             result.node_outputs[node_name] = outputs
+            notes = stage.last_diagnostics
+            if notes:
+                result.diagnostics[node_name] = notes
             if error is not None:
                 result.errors[node_name] = error
             hook.posekit_stage_finished(

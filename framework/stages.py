@@ -163,6 +163,20 @@ class Stage:
         fid = frame.frame_id
         return np.random.default_rng([self.seed, fid.scene_id, fid.im_id, *extra])
 
+    def diagnose(self, reason: str, **fields: Any) -> None:
+        """Record why the current call left something out (a region "rejected by size", say).
+
+        ``fields`` are JSON-serialisable details (a box, a measured size). The runner writes the
+        records of each call into ``predictions.jsonl`` under ``diagnostics`` and the report counts
+        them by reason; :attr:`last_diagnostics` holds them until the next call.
+        """
+        self.__dict__.setdefault("_diagnostics", []).append({"reason": str(reason), **fields})
+
+    @property
+    def last_diagnostics(self) -> list[dict[str, Any]]:
+        """The :meth:`diagnose` records of the latest call (empty before the first)."""
+        return list(self.__dict__.get("_diagnostics", ()))
+
     # -- checks -----------------------------------------------------------------------------
 
     @classmethod
@@ -278,6 +292,7 @@ def _checked(impl: Callable[..., Any], upstream_arg: str | None) -> Callable[...
         else:
             upstream = list(kwargs.get(upstream_arg) or [])
         self.check_inputs(frame, models, upstream)  # type: ignore[arg-type]
+        self.__dict__["_diagnostics"] = []
         return type(self).check_outputs(impl(self, **kwargs))
 
     wrapper._posekit_checked = True  # type: ignore[attr-defined]

@@ -96,7 +96,7 @@ def test_ground_truth_is_hidden_from_non_oracle_stages(frames) -> None:
 def test_effective_config_fills_defaults(registry) -> None:
     eff = load_pipeline(BASE, registry=registry).effective_config()
     assert eff["nodes"]["refine"]["params"] == {"dz": 0.05, "score": None, "fail_on_im_ids": []}
-    assert eff["nodes"]["detect"]["params"] == {"margin_m": 0.05}
+    assert eff["nodes"]["detect"]["params"] == {"margin_m": 0.05, "min_area_px": 0}
     assert eff["nodes"]["detect"]["distribution"] == "posekit-tests"
     assert eff["order"] == ["detect", "init", "refine", "grasp"]
 
@@ -242,3 +242,28 @@ def test_keyboard_interrupt_in_run_keeps_finished_frames(tmp_path, capsys) -> No
     (csv,) = out.glob("*.csv")
     assert [r["im_id"] for r in read_results_csv(csv)] == [0]
     assert "interrupted: kept 1 of 3 frames" in capsys.readouterr().err
+
+
+def test_what_a_node_leaves_out_is_recorded_with_its_reason(registry, frames) -> None:
+    from posekit.harness.evaluate import diagnostic_counts
+    from posekit.harness.report.tables import diagnostics_table, table_markdown
+
+    config = {**BASE, "nodes": {**BASE["nodes"]}}
+    config["nodes"]["detect"] = {"uses": "detectors.blob", "params": {"min_area_px": 5000}}  # the block has 1024
+    pipe = load_pipeline(config, registry=registry)
+    result = pipe(frames[0], {})
+    assert result.ok and result.detections == []
+    assert result.diagnostics == {"detect": [{"reason": "rejected by size", "area_px": 1024}]}
+    record = result.to_record()
+    assert record["diagnostics"] == {"detect": [{"reason": "rejected by size", "area_px": 1024}]}
+    # the records are per call: a call that leaves nothing out clears them
+    stage = pipe.nodes["detect"]
+    assert stage.last_diagnostics
+    stage.params = stage.Params(min_area_px=0)
+    stage.detect(frame=frames[1], models={})
+    assert stage.last_diagnostics == []
+    counts = diagnostic_counts([record, record, {"diagnostics": {}}])
+    assert counts == {"detect": {"rejected by size": 2}}
+    table = diagnostics_table({"toy": {"diagnostics": counts, "frames": 3}})
+    assert table is not None and "rejected by size" in table_markdown(table) and "0.7" in table_markdown(table)
+    assert diagnostics_table({"toy": {"diagnostics": {}, "frames": 3}}) is None

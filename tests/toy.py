@@ -39,6 +39,7 @@ class BlobDetector(Detector):
 
     class Params(StageParams):
         margin_m: float = Field(0.05, gt=0)
+        min_area_px: int = Field(0, ge=0)
 
     requires = frozenset({"depth"})
 
@@ -47,6 +48,9 @@ class BlobDetector(Detector):
         far = np.percentile(depth[depth > 0], 90)
         mask = (depth > 0) & (depth < far - self.params.margin_m)
         if not mask.any():
+            return []
+        if mask.sum() < self.params.min_area_px:
+            self.diagnose("rejected by size", area_px=int(mask.sum()))
             return []
         ys, xs = np.nonzero(mask)
         box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float)

@@ -108,6 +108,21 @@ def known_seconds(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value >= 0
 
 
+def diagnostic_counts(records: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, int]]:
+    """node -> reason -> how many times the node recorded leaving something out (``diagnostics``)."""
+    out: dict[str, dict[str, int]] = {}
+    for rec in records:
+        diagnostics = rec.get("diagnostics")
+        if not isinstance(diagnostics, Mapping):
+            continue
+        for node, notes in diagnostics.items():
+            for note in notes if isinstance(notes, list) else ():
+                reason = str(note.get("reason", "?")) if isinstance(note, Mapping) else "?"
+                counts = out.setdefault(str(node), {})
+                counts[reason] = counts.get(reason, 0) + 1
+    return out
+
+
 def timing_ms(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Median frame, per-object and per-node times (ms) of the records that ran.
 
@@ -312,6 +327,7 @@ def evaluate_pipeline(
         "placement_success_rate": grasps.placement_rate,
         "time_ms": timing_ms(records),
         "errors": sum(1 for r in records if r.get("errors")),
+        "diagnostics": diagnostic_counts(records),
         "frames": len(records),
         "n_targets": result.n_targets,
         "n_estimates": result.n_estimates,

@@ -290,6 +290,24 @@ def stage_table(pipelines: Mapping[str, Mapping[str, Any]]) -> Table:
     return Table("stages", ["Pipeline", *nodes, "whole frame"], rows, [None, *["low"] * len(nodes), "low"])
 
 
+def diagnostics_table(pipelines: Mapping[str, Mapping[str, Any]]) -> Table | None:
+    """What each node left out and why (its ``diagnose`` records counted by reason); None when nothing was."""
+    rows = []
+    for name, entry in pipelines.items():
+        counts = entry.get("diagnostics")
+        if not isinstance(counts, Mapping):
+            continue
+        frames = entry.get("frames")
+        for node, reasons in counts.items():
+            for reason, n in sorted(reasons.items(), key=lambda kv: -kv[1]):
+                per_frame = f"{n / frames:.1f}" if _is_number(frames) and frames else ""
+                count = Cell(str(n), value=float(n), align="right")
+                rows.append([Cell(name), Cell(str(node)), Cell(str(reason)), count, Cell(per_frame, align="right")])
+    if not rows:
+        return None
+    return Table("left-out", ["Pipeline", "Node", "Reason", "Count", "Per frame"], rows)
+
+
 def per_object_table(
     pipelines: Mapping[str, Mapping[str, Any]],
     models: Mapping[int, ObjectModel],

@@ -28,6 +28,7 @@ from posekit.harness.report.tables import (
     ErrorRow,
     Table,
     collect_errors,
+    diagnostics_table,
     per_object_table,
     pose_parameter_table,
     stage_table,
@@ -122,12 +123,18 @@ _POSE_PARAMETERS_INTRO = (
     "ratios are the share of all targets below the threshold (a target without an estimate counts as above)."
 )
 
+_LEFT_OUT_INTRO = (
+    'Candidates a node dropped, counted by the reason it recorded (a detector\'s region "merged with the support" '
+    'or "rejected by size", say); predictions.jsonl lists each one under diagnostics, with its details.'
+)
+
 _SECTIONS = [
     ("latency", "Accuracy against latency"),
     ("cdf", "Error distributions"),
     ("per_object", "Per object"),
     ("pose_parameters", "Pose-parameter errors (paper 003)"),
     ("stages", "Time per stage"),
+    ("left_out", "What the stages left out"),
     ("samples", "Overlays: sample frames"),
     ("worst", "Overlays: worst estimates"),
 ]
@@ -180,6 +187,8 @@ def render_markdown(ctx: ReportContext, tables: dict[str, Table], images: list[R
             out += [f"## {heading}", "", _POSE_PARAMETERS_INTRO, "", table_markdown(tables["pose_parameters"]), ""]
         elif section == "stages":
             out += [f"## {heading}", "", "Median ms per node.", "", table_markdown(tables["stages"]), ""]
+        elif section == "left_out" and "left_out" in tables:
+            out += [f"## {heading}", "", _LEFT_OUT_INTRO, "", table_markdown(tables["left_out"]), ""]
         elif imgs or remarks:
             out += [f"## {heading}", ""]
             if section in _SECTION_INTRO and imgs:
@@ -223,7 +232,9 @@ def render_html(ctx: ReportContext, tables: dict[str, Table], images: list[Repor
     for section, heading in _SECTIONS:
         imgs = [im for im in images if im.section == section]
         remarks = ctx.notes.get(section, [])
-        if section not in ("per_object", "pose_parameters", "stages") and not imgs and not remarks:
+        if section == "left_out" and "left_out" not in tables:
+            continue
+        if section not in ("per_object", "pose_parameters", "stages", "left_out") and not imgs and not remarks:
             continue
         out.append(f"<h2>{esc(heading)}</h2>")
         if section == "per_object":
@@ -232,6 +243,8 @@ def render_html(ctx: ReportContext, tables: dict[str, Table], images: list[Repor
             out += [f"<p>{esc(_POSE_PARAMETERS_INTRO)}</p>", table_html(tables["pose_parameters"])]
         if section == "stages":
             out += ["<p>Median ms per node.</p>", table_html(tables["stages"])]
+        if section == "left_out":
+            out += [f"<p>{esc(_LEFT_OUT_INTRO)}</p>", table_html(tables["left_out"])]
         if section in _SECTION_INTRO and imgs:
             out.append(f"<p>{esc(_SECTION_INTRO[section])}</p>")
         out.extend(f'<p class="remark">{esc(r)}</p>' for r in remarks)
@@ -325,6 +338,9 @@ def write_reports(
         "per_object": per_object_table(pipelines, models, evaluations, ctx.names),
         "pose_parameters": pose_parameter_table(pipelines),
     }
+    left_out = diagnostics_table(pipelines)
+    if left_out is not None:
+        tables["left_out"] = left_out
     say("drawing plots")
     images = [im for build in (_latency_image, _cdf_images, _per_object_image, _stage_image) for im in build(ctx)]
     say("drawing overlays")
