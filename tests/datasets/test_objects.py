@@ -21,6 +21,7 @@ from posekit.datasets.objects import (
     rotation_symmetries,
     triangulate_polygon,
 )
+from posekit.datasets.objects.grocery import GROCERY
 from posekit.errors import InputError
 from posekit.types import ObjectModel
 
@@ -56,7 +57,10 @@ def test_every_object_is_a_valid_centred_model(name):
     mesh = trimesh.Trimesh(model.vertices, model.faces, process=False)
     assert mesh.is_watertight and mesh.volume > 0
     ann = model.annotations
-    assert ann["paper"] in PAPER_OBJECTS and name in PAPER_OBJECTS[ann["paper"]]
+    if ann["paper"] is None:  # the grocery items of the cluttered tabletop: no paper's objects
+        assert name in GROCERY
+    else:
+        assert ann["paper"] in PAPER_OBJECTS and name in PAPER_OBJECTS[ann["paper"]]
     assert {"specular", "shininess", "metallic"} <= set(ann["material"])
     assert np.linalg.norm(ann["up_axis"]) == pytest.approx(1.0)
 

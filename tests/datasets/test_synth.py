@@ -205,6 +205,9 @@ def test_objects_rest_on_a_support_in_the_base_frame(name):
             if name == "small-parts" and result.labels["instances"][0] == "held":
                 assert z > 0.2  # held in the gripper, well above the bench
                 break
+            if name == "cluttered-table":  # on the cloth, which sags up to 3.5 cm and is creased ±6 mm
+                assert -0.042 < z < 0.007, (model.name, z)
+                continue
             assert min(abs(z - h) for h in heights) < 1e-9, (model.name, z)
         assert any(inst.visib_fract > 0 for inst in frame.gt)  # the camera sees the objects
 

@@ -7,6 +7,7 @@ from collections.abc import Callable
 import numpy as np
 
 from posekit.datasets.objects.brake import brake_plate
+from posekit.datasets.objects.grocery import GROCERY
 from posekit.datasets.objects.noodle_cups import _noodle_cup
 from posekit.datasets.objects.parts import _bit, _board, _screw, chair_back, chair_leg, chair_seat
 from posekit.datasets.objects.tableware import _bowl_profile, _cup_profile, _plate_profile, _tableware
@@ -67,6 +68,8 @@ _BUILDERS: dict[str, Callable[[int], ObjectModel]] = {
     "bit_ph2": _bit("bit_ph2", "phillips"),
     "bit_slot6": _bit("bit_slot6", "slot"),
     "bit_hex4": _bit("bit_hex4", "hex"),
+    # the cluttered tabletop and the shelf of printed boxes and cans
+    **GROCERY,
 }
 
 #: name → builder of the object with obj_id 1 (use :func:`get_object` for another id).

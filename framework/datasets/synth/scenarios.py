@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
-from posekit.datasets.synth import brake_plates, chair_parts, retail_fallen, small_parts, tableware, tools_table
+from posekit.datasets.synth import (
+    brake_plates,
+    chair_parts,
+    cluttered_table,
+    retail_fallen,
+    small_parts,
+    tableware,
+    tools_table,
+)
 from posekit.datasets.synth.scene import Scenario
 from posekit.errors import InputError
 
@@ -16,6 +24,7 @@ SCENARIOS: dict[str, Scenario] = {
         tableware.SCENARIO,
         chair_parts.SCENARIO,
         small_parts.SCENARIO,
+        cluttered_table.SCENARIO,
     )
 }
 
