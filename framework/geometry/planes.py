@@ -39,6 +39,7 @@ __all__ = [
     "fit_inverse_depth_plane",
     "fit_planes_ransac",
     "on_support",
+    "oriented_extents",
     "planar_frame",
     "planarity_rms_m",
     "point_directions",
@@ -76,6 +77,52 @@ def point_directions(points: np.ndarray, max_points: int = 4000) -> np.ndarray:
     """(3, 3) :func:`principal_directions` of ``points: (N, 3)`` about their mean, from at most about
     ``max_points`` of them (every k-th: thousands fix three axes)."""
     return principal_directions(points[:: max(1, len(points) // max_points)] - column_mean(points))
+
+
+def _min_perimeter_rectangle(points_2d: np.ndarray) -> np.ndarray:
+    """(2,) side lengths of the smallest-perimeter rectangle around ``points_2d: (N, 2)``.
+
+    One of its sides lies along an edge of the convex hull, so the hull's edge directions are the
+    candidates. (The smallest-area rectangle can be a diagonal one: an L of two equal-area
+    placements ties, and the perimeter breaks the tie towards the L's own axes.)
+    """
+    hull = cv2.convexHull(np.ascontiguousarray(points_2d, dtype=np.float32))[:, 0, :].astype(np.float64)
+    if len(hull) < 3:
+        return np.ptp(points_2d, axis=0)
+    edges = np.roll(hull, -1, axis=0) - hull
+    length = np.linalg.norm(edges, axis=1)
+    dirs = edges[length > 0] / length[length > 0, None]  # (E, 2)
+    along = hull @ dirs.T  # (H, E)
+    across = hull @ np.stack([-dirs[:, 1], dirs[:, 0]], axis=1).T
+    w, h = np.ptp(along, axis=0), np.ptp(across, axis=0)
+    k = int(np.argmin(w + h))
+    return np.array([w[k], h[k]])
+
+
+def oriented_extents(points: np.ndarray, trim: float = 1.0) -> np.ndarray:
+    """(3,) extents of ``points: (N, 3)`` along a tight box, largest first, metres.
+
+    Each principal direction in turn is taken as the box's third axis, with the smallest-perimeter
+    rectangle of the points in the plane of the other two; the box with the smallest sum of sides
+    wins. An L of two faces of a carton thus measures the carton, not its diagonal (its least
+    principal direction can lie across the L). Points beyond the ``trim`` and 100 − ``trim``
+    percentiles along any principal axis (flying pixels at an edge) are left out.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 3:
+        return np.zeros(3)
+    vt = point_directions(pts)
+    proj = (pts - column_mean(pts)) @ vt.T  # (N, 3)
+    lo, hi = np.percentile(proj, [trim, 100.0 - trim], axis=0)
+    inside = np.all((proj >= lo) & (proj <= hi), axis=1)
+    proj = proj[inside] if inside.sum() >= 3 else proj
+    best = None
+    for k in range(3):  # three candidate boxes
+        sides = _min_perimeter_rectangle(proj[:, [i for i in range(3) if i != k]])
+        ext = np.array([sides[0], sides[1], float(np.ptp(proj[:, k]))])
+        if best is None or ext.sum() < best.sum() - 1e-12:
+            best = ext
+    return np.sort(best)[::-1]
 
 
 def _refine_plane(points: np.ndarray) -> np.ndarray:

@@ -4,6 +4,8 @@
   removed inside their rectangles, the rest cut at depth discontinuities (and any extra edges)
   into 8-connected regions; regions too small, or lying mostly on a support's infinite plane, are
   dropped;
+- :func:`curved_support_pixels`: the parts of a support that bend away from its plane (a sagging,
+  creased tablecloth), grown from the plane's inliers over smooth, support-facing cells;
 - :func:`concave_creases`: pixels where the surface folds away from the camera between two
   neighbours (a cup standing on a plate, a part against a wall), by the convexity test of
   locally convex connected patches (Stein et al., CVPR 2014): the pair is concave when
@@ -30,6 +32,8 @@ __all__ = [
     "Segments",
     "block_mean_point_map",
     "concave_creases",
+    "crease_edges",
+    "curved_support_pixels",
     "far_side_edges",
     "merge_interiors",
     "segment_settings",
@@ -57,6 +61,11 @@ class SegmentSettings:
         max_depth_m: depth beyond this is ignored, m.
         cut_both_sides: a depth jump cuts the pixels on both of its sides (False: only the far,
             occluded side, so that a thin near edge such as a cup's rim stays whole).
+        curved_below_m: how far below its plane a support may curve (0: a support is its plane only).
+        bridge_px: necks narrower than about 2 × this + 1 px are cut (touching objects joined by a
+            sliver; 0: regions are plain connected components).
+        regrow_px: pixels of the extra edges (creases) within this distance of a region join it once
+            the regions are found, so that a cut band does not eat into the objects' masks (0: never).
     """
 
     max_planes: int = 10
@@ -71,12 +80,93 @@ class SegmentSettings:
     min_area_px: float = 150.0
     max_depth_m: float = 3.0
     cut_both_sides: bool = True
+    curved_below_m: float = 0.0
+    bridge_px: int = 0
+    regrow_px: int = 0
+
+
+def _cut_bridges(keep: np.ndarray, radius_px: int) -> tuple[int, np.ndarray, np.ndarray]:
+    """Connected regions of ``keep`` (H, W) bool once necks narrower than ~2 × ``radius_px`` + 1 px are cut.
+
+    The mask is opened with a disc (bridges between touching objects vanish, so do thin parts such
+    as a screwdriver's shaft), the cores are labelled, and every other pixel goes to the nearest core
+    of its own connected region: a bridge is shared out between the objects it joined, a shaft
+    returns to its handle. A region with no core keeps its own label.
+
+    Returns:
+        the label count, (H, W) int32 labels and (n, 5) stats, as ``cv2.connectedComponentsWithStats``.
+    """
+    size = 2 * int(radius_px) + 1
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    core = cv2.morphologyEx(keep.astype(np.uint8), cv2.MORPH_OPEN, disc)
+    n_core, core_labels, core_stats, _ = cv2.connectedComponentsWithStats(core, connectivity=8)
+    small = core_stats[:, cv2.CC_STAT_AREA] < 4 * size * size  # a wide spot of a shaft is not an object
+    small[0] = True
+    if small[1:].any():
+        core = (~small[core_labels]).astype(np.uint8)
+        n_core, core_labels = cv2.connectedComponents(core, connectivity=8)
+    _, orig, orig_stats, _ = cv2.connectedComponentsWithStats(keep.astype(np.uint8), connectivity=8)
+    labels = np.zeros(keep.shape, dtype=np.int32)
+    if n_core > 1:
+        _, (iy, ix) = ndimage.distance_transform_edt(core == 0, return_indices=True)
+        same = orig[iy, ix] == orig  # the nearest core lies in the pixel's own region
+        labels = np.where(keep & same, core_labels[iy, ix], 0).astype(np.int32)
+        # a pixel whose nearest core is another region's (a long shaft beside a hammer) takes the
+        # nearest core of its own region: one distance transform per such region, in its box
+        for region in np.unique(orig[keep & ~same & (orig > 0)]):
+            x, y, w, h = (int(v) for v in orig_stats[region, :4])
+            box = (slice(y, y + h), slice(x, x + w))
+            own_core = (orig[box] == region) & (core[box] > 0)
+            if not own_core.any():
+                continue
+            _, (by, bx) = ndimage.distance_transform_edt(~own_core, return_indices=True)
+            todo = (orig[box] == region) & (labels[box] == 0)
+            labels[box][todo] = core_labels[box][by[todo], bx[todo]]
+    rest = keep & (labels == 0)  # regions without a core
+    labels[rest] = orig[rest] + (n_core - 1)
+    _, inverse = np.unique(labels, return_inverse=True)  # compact: 0 stays 0 (it is always present)
+    labels = inverse.reshape(labels.shape).astype(np.int32)
+    n = int(labels.max()) + 1
+    return n, labels, _label_stats(labels, n)
+
+
+def _label_stats(labels: np.ndarray, n: int) -> np.ndarray:
+    """(n, 5) ``cv2.connectedComponentsWithStats``-style stats (x, y, w, h, area) of labels 0..n − 1."""
+    area = np.bincount(labels.ravel(), minlength=n)
+    ys, xs = np.nonzero(labels)
+    lab = labels[ys, xs]
+    x0, y0 = np.full(n, labels.shape[1]), np.full(n, labels.shape[0])
+    x1, y1 = np.full(n, -1), np.full(n, -1)
+    np.minimum.at(x0, lab, xs)
+    np.minimum.at(y0, lab, ys)
+    np.maximum.at(x1, lab, xs)
+    np.maximum.at(y1, lab, ys)
+    stats = np.zeros((n, 5), dtype=np.int64)
+    stats[:, 0], stats[:, 1] = np.minimum(x0, x1), np.minimum(y0, y1)
+    stats[:, 2], stats[:, 3] = np.maximum(x1 - x0 + 1, 0), np.maximum(y1 - y0 + 1, 0)
+    stats[:, 4] = area
+    stats[0] = [0, 0, labels.shape[1], labels.shape[0], area[0]]
+    return stats
+
+
+def _regrow(labels: np.ndarray, band: np.ndarray, radius_px: int, z: np.ndarray, jump: float) -> np.ndarray:
+    """``labels`` (H, W) with each ``band`` pixel given its nearest region's label, within ``radius_px``
+    and when its depth ``z`` (H, W) is within ``jump`` × z of that region's nearest pixel."""
+    if not band.any() or not labels.any():
+        return labels
+    dist, (iy, ix) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
+    fill = band & (labels == 0) & (dist <= radius_px)
+    fill &= np.abs(z - z[iy, ix]) <= jump * z
+    out = labels.copy()
+    out[fill] = labels[iy[fill], ix[fill]]
+    return out
 
 
 def segment_settings(params: Any, *, min_extent_m: float, cut_both_sides: bool = True) -> SegmentSettings:
     """The settings of a detector whose Params name them ``max_planes``, ``plane_distance_m``,
     ``min_plane_fraction``, ``ransac_iterations``, ``plane_sample_stride``, ``support_margin_m``,
-    ``depth_jump``, ``max_coplanar_fraction``, ``min_area_px`` and ``max_depth_m``."""
+    ``depth_jump``, ``max_coplanar_fraction``, ``min_area_px`` and ``max_depth_m`` (and optionally
+    ``support_curve_m``, ``bridge_px`` and ``regrow_px``)."""
     p = params
     return SegmentSettings(
         max_planes=p.max_planes,
@@ -91,6 +181,9 @@ def segment_settings(params: Any, *, min_extent_m: float, cut_both_sides: bool =
         min_area_px=p.min_area_px,
         max_depth_m=p.max_depth_m,
         cut_both_sides=cut_both_sides,
+        curved_below_m=float(getattr(p, "support_curve_m", 0.0)),
+        bridge_px=int(getattr(p, "bridge_px", 0)),
+        regrow_px=int(getattr(p, "regrow_px", 0)),
     )
 
 
@@ -102,7 +195,8 @@ class Segments:
         labels: (H, W) int32 region label, 0 = none; only the labels in ``kept`` are regions.
         kept: the labels that passed the area and coplanarity tests, in label order.
         stats: (n, 5) ``cv2.connectedComponentsWithStats`` stats (x, y, w, h, area) per label.
-        coplanar: (n,) largest share of a label's pixels on one support's infinite plane.
+        coplanar: (n,) largest share of a label's pixels on one support's infinite plane (or support-like, on a
+            curved support: see :func:`curved_support_pixels`).
         points: (H, W, 3) float64 camera-frame point map, m (zeros where depth is missing).
         supports: the support planes removed.
     """
@@ -246,11 +340,24 @@ def support_free_segments(
         on_rect |= on_plane & inside
         on_planes.append(on_plane)
     keep = valid & ~on_rect.reshape(valid.shape)
+    support_like = None
+    if s.curved_below_m > 0 and background:
+        curved, support_like = curved_support_pixels(
+            points, valid, on_rect.reshape(valid.shape), background, distance_m=s.distance_m, below_m=s.curved_below_m
+        )
+        keep &= ~curved
     z = np.where(valid, points[..., 2], 0.0)
     keep &= ~(depth_edges(z, s.depth_jump) if s.cut_both_sides else far_side_edges(z, s.depth_jump))
+    surface = keep.copy()  # what is neither support nor a depth discontinuity
     if extra_edges is not None:
         keep &= ~extra_edges
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(keep.astype(np.uint8), connectivity=8)
+    if s.bridge_px > 0:
+        n, labels, stats = _cut_bridges(keep, s.bridge_px)
+    else:
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(keep.astype(np.uint8), connectivity=8)
+    if s.regrow_px > 0 and extra_edges is not None:  # the cut bands go back to the regions they parted
+        labels = _regrow(labels, surface & extra_edges, s.regrow_px, z, s.depth_jump)
+        stats = _label_stats(labels, n)
     # largest share of a region's pixels on one support's infinite plane: ~1 for a piece of the
     # support beyond its rectangle, a slice for an object crossing the plane
     area = np.maximum(stats[:, cv2.CC_STAT_AREA], 1)
@@ -258,10 +365,139 @@ def support_free_segments(
     flat_labels = labels.ravel()
     for on_plane in on_planes:
         coplanar = np.maximum(coplanar, np.bincount(flat_labels[on_plane], minlength=n) / area)
+    if support_like is not None:  # the same for the curved support: its slivers are support-like throughout
+        coplanar = np.maximum(coplanar, np.bincount(flat_labels[support_like.ravel()], minlength=n) / area)
     min_area = s.min_area_px * valid.size / (640 * 480)
     good = (stats[:, cv2.CC_STAT_AREA] >= min_area) & (coplanar <= s.max_coplanar_fraction)
     kept = [int(k) for k in np.flatnonzero(good[1:]) + 1]
     return Segments(labels, kept, stats, coplanar, points, background)
+
+
+#: Cells of :func:`curved_support_pixels`: block size, px, and the normal smoothing, blocks.
+_CURVE_BLOCK_PX, _CURVE_SMOOTH = 4, 5
+#: A pixel of a curved support is within this share of the plane distance of the local surface.
+_CURVE_BAND = 0.6
+
+
+def _smoothed_block_normals(
+    points: np.ndarray, valid: np.ndarray, block_px: int, smooth: int
+) -> tuple[np.ndarray, ...]:
+    """Block means (h, w, 3), their validity (h, w) and normals (h, w, 3) of box-smoothed block means."""
+    sub, sub_ok = block_mean_point_map(points, valid, block_px)
+    weight = sub_ok.astype(np.float64)
+    size = (int(smooth), int(smooth))
+    count = cv2.boxFilter(weight, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    sums = cv2.boxFilter(sub * weight[..., None], -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    smooth_pts = np.where(sub_ok[..., None], sums / np.maximum(count, 1e-12)[..., None], 0.0)
+    return sub, sub_ok, normals_from_point_map(smooth_pts, max_depth_jump=0.03)
+
+
+def _steps(height: np.ndarray, ok: np.ndarray, max_step_m: float) -> np.ndarray:
+    """(h, w) bool: cells whose height differs from a valid 4-neighbour's by more than ``max_step_m``."""
+    out = np.zeros(height.shape, dtype=bool)
+    for dy, dx in ((0, 1), (1, 0)):
+        a, b = height[: height.shape[0] - dy, : height.shape[1] - dx], height[dy:, dx:]
+        both = ok[: ok.shape[0] - dy, : ok.shape[1] - dx] & ok[dy:, dx:]
+        step = both & (np.abs(a - b) > max_step_m)
+        out[: height.shape[0] - dy, : height.shape[1] - dx] |= step
+        out[dy:, dx:] |= step
+    return out
+
+
+def curved_support_pixels(
+    points: np.ndarray,
+    valid: np.ndarray,
+    on_plane: np.ndarray,
+    supports: list[PlaneSupport],
+    *,
+    distance_m: float,
+    below_m: float,
+    above_m: float = 0.02,
+    max_tilt_deg: float = 25.0,
+    min_seed_fraction: float = 0.2,
+    max_step_m: float = 0.005,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) bool each: pixels of the supports' surfaces where they bend away from their planes,
+    and every support-like pixel (a candidate cell's, seeded or not: a sliver of cloth cut off at
+    the table's edge is one).
+
+    A cloth-covered or warped table is planar only in part: RANSAC's plane keeps the flat middle,
+    and the sagging rest would join the objects on it. The surface is followed on 4-px cells
+    (block means, normals of 3-block box-smoothed means): a cell is a support candidate when its
+    normal is within ``max_tilt_deg`` of the plane's and it lies at most ``below_m`` below the plane
+    and ``above_m`` above it (RANSAC's plane runs through a sagging cloth, below its middle; a
+    standing object's top face is higher), and no neighbour's height differs from its own by more
+    than ``max_step_m`` (a tool lying flat is 1–3 cm proud of the cloth, whose height changes by
+    under a millimetre from cell to cell). 4-connected candidates form
+    regions; a region whose cells are at least ``min_seed_fraction`` plane inliers (``on_plane``)
+    is support. Cut cells (a depth jump zeroes their normal) and upright faces stop the growth, so
+    a box lying on the cloth stays apart. A pixel of a support cell (or a cell next to one) is
+    removed when it is within ``distance_m`` of its cell's mean height: an object's foot in the
+    cell is kept.
+
+    Args:
+        points: (H, W, 3) camera-frame point map, m; valid: (H, W) bool usable depth.
+        on_plane: (H, W) bool pixels already removed as the supports' plane inliers (the seeds).
+        supports: the support planes (``plane`` (4,) with the camera on the positive side).
+    """
+    b = _CURVE_BLOCK_PX
+    h, w = valid.shape
+    sub, sub_ok, normals = _smoothed_block_normals(points, valid, b, _CURVE_SMOOTH)
+    seeds, _ = block_mean_point_map(np.broadcast_to(on_plane[..., None], (h, w, 3)).astype(np.float64), valid, b)
+    cos_tilt = math.cos(math.radians(max_tilt_deg))
+    removed_cells = np.zeros(sub_ok.shape, dtype=bool)
+    like_cells = np.zeros(sub_ok.shape, dtype=bool)
+    cell_height = np.zeros(sub_ok.shape)
+    cell_plane = np.zeros(sub_ok.shape, dtype=np.int64)
+    for i, support in enumerate(supports):  # a few planes: the loop is over supports, the work is per image
+        n, d = support.plane[:3], float(support.plane[3])
+        height = sub @ n + d
+        cand = sub_ok & (normals @ n > cos_tilt) & (height > -below_m) & (height < above_m)
+        cand &= ~_steps(height, sub_ok, max_step_m)  # a flat object's rim
+        like_cells |= cand
+        count, labels = cv2.connectedComponents(cand.astype(np.uint8), connectivity=4)
+        cells = np.bincount(labels.ravel(), minlength=count)
+        seeded = np.bincount(labels.ravel(), weights=seeds[..., 0].ravel(), minlength=count)
+        good = seeded >= min_seed_fraction * np.maximum(cells, 1)
+        good[0] = False
+        mine = good[labels] & ~removed_cells
+        removed_cells |= mine
+        cell_height[mine] = height[mine]
+        cell_plane[mine] = i
+    like = valid & like_cells.repeat(b, 0).repeat(b, 1)[:h, :w]
+    if not removed_cells.any():
+        return np.zeros((h, w), dtype=bool), like
+    # every cell takes its nearest support cell's height, then the 5-cell median: the surface under a
+    # thin object (a screwdriver's shaft lifts its cells' means) and at an object's foot
+    _, (iy, ix) = ndimage.distance_transform_edt(~removed_cells, return_indices=True)
+    surface = cv2.medianBlur(cell_height[iy, ix].astype(np.float32), 5)
+    near = ndimage.binary_dilation(removed_cells, iterations=1)
+    owner = (iy.repeat(b, 0).repeat(b, 1)[:h, :w], ix.repeat(b, 0).repeat(b, 1)[:h, :w])
+    cells = (
+        np.minimum(np.arange(h) // b, surface.shape[0] - 1)[:, None],
+        np.minimum(np.arange(w) // b, surface.shape[1] - 1)[None, :],
+    )
+    near_px = near[cells]
+    planes = np.array([s.plane for s in supports])[cell_plane[owner]]  # (H, W, 4): the owning cell's plane
+    px_height = np.einsum("hwc,hwc->hw", points, planes[..., :3]) + planes[..., 3]
+    return valid & near_px & (np.abs(px_height - surface[cells]) < _CURVE_BAND * distance_m), like
+
+
+def crease_edges(points: np.ndarray, valid: np.ndarray, params: Any) -> np.ndarray | None:
+    """:func:`concave_creases` with a detector's ``crease_angle_deg`` (None: no creases),
+    ``crease_smooth_blocks``, ``crease_stride_px``, ``crease_baseline_px`` and ``depth_jump``."""
+    p = params
+    if p.crease_angle_deg is None:
+        return None
+    return concave_creases(
+        points,
+        valid,
+        smooth_px=p.crease_smooth_blocks,
+        stride_px=p.crease_stride_px,
+        baseline_px=p.crease_baseline_px,
+        min_angle_deg=p.crease_angle_deg,
+        max_depth_jump=p.depth_jump,
+    )
 
 
 def block_mean_point_map(points: np.ndarray, valid: np.ndarray, block_px: int) -> tuple[np.ndarray, np.ndarray]:

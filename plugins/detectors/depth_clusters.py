@@ -1,44 +1,101 @@
 """Training-free detector for textureless objects: support planes out, depth clusters in (paper 000 pipelines).
 
 RANSAC support planes (:func:`posekit.geometry.planes.find_support_planes`) are removed where
-their support region spans more than an object could, the rest is cut at depth jumps into
-connected clusters, and each cluster gets the model whose box sizes (then mean chromaticity)
-fit its PCA extents best. Boxes are in pixel-edge coordinates; masks are full resolution.
+their support region spans more than an object could, and followed where they curve away from
+their plane (a sagging cloth); the rest is cut at depth jumps and concave creases (where two
+touching objects meet) into connected clusters, and each cluster gets the model whose box sizes
+(then mean chromaticity) fit its PCA extents best. What is dropped is recorded with its reason
+(:meth:`~posekit.stages.Stage.diagnose`): "merged with the support", "rejected by size",
+"rejected by colour". Boxes are in pixel-edge coordinates; masks are full resolution.
 Rationale: docs/methods/000.md, ``detectors.depth_clusters``.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
+from typing import Any
+
 import numpy as np
 from pydantic import Field
 
+from posekit.datasets.models import solidity
+from posekit.features.chroma import N_BINS, histogram_overlap, model_chroma_histogram, region_chroma_histogram
 from posekit.geometry.camera import depth_to_point_map
-from posekit.geometry.columns import column_mean
-from posekit.geometry.planes import point_directions
-from posekit.geometry.segments import segment_settings, support_free_segments
+from posekit.geometry.grouping import fragment_region, region_relief, regroup_fragments
+from posekit.geometry.planes import oriented_extents
+from posekit.geometry.segments import (
+    Segments,
+    crease_edges,
+    merge_interiors,
+    segment_settings,
+    support_free_segments,
+)
 from posekit.stages import Detector, Models, StageParams
-from posekit.types import Detection, Frame, ObjectModel
+from posekit.types import Detection, Frame
 
 __all__ = ["DepthClusterDetector", "size_cost"]
 
+import os
 
-def size_cost(extents: np.ndarray, model_sizes: np.ndarray) -> float:
-    """Relative misfit of a cluster's two largest extents ``(2,)`` to the best pair of ``model_sizes (3,)``."""
+_ALWAYS = bool(os.environ.get("ALWAYS"))
+#: Extents run between these percentiles of the points (a few flying pixels at an edge do not stretch them).
+_EXTENT_PERCENTILE = 1.0
+#: Models at least this solid (volume / hull volume) show no cavity; a region that does is not one of them.
+_SOLID = 0.8
+#: A region is a cavity when it lies this far behind its outline: m, and as a share of its smaller extent.
+_CAVITY_M, _CAVITY_FRACTION = 0.003, 0.04
+#: A region rejected by size with this share of its pixels on a support's plane includes part of the support.
+_MERGED_COPLANAR = 0.2
+
+
+def size_cost(
+    extents: np.ndarray, model_sizes: np.ndarray, oversize_weight: float = 1.0, depth_weight: float = 0.0
+) -> float:
+    """Relative misfit of a cluster's extents to a model's box sizes ``(3,)``.
+
+    ``extents`` are the cluster's two largest (2,) or all three (3,) principal extents. The two
+    largest are matched to the best pair of sizes, the third (if given) to the remaining size with
+    ``depth_weight``: a single flat face seen alone falls short of it, two faces of one box cover it,
+    and two objects side by side exceed it. A shortfall counts its relative size (occlusion hides part
+    of an object); an excess counts ``oversize_weight`` times its relative size (a cluster larger than
+    the object holds more than it).
+    """
     s = np.sort(model_sizes)[::-1]
-    pairs = np.array([[s[0], s[1]], [s[0], s[2]], [s[1], s[2]]])
-    rel = np.abs(extents[None, :] - pairs) / np.maximum(pairs, 1e-6)
+    triples = np.array([[s[0], s[1], s[2]], [s[0], s[2], s[1]], [s[1], s[2], s[0]]])[:, : len(extents)]
+    rel = (np.asarray(extents)[None, :] - triples) / np.maximum(triples, 1e-6)
+    rel = np.where(rel > 0, oversize_weight * rel, -rel)
+    if len(extents) == 3:
+        rel[:, 2] *= depth_weight
     return float(rel.sum(axis=1).min())
 
 
-def _chromaticity(rgb: np.ndarray) -> np.ndarray:
-    """(3,) colour with the intensity divided out (r, g, b) / (r + g + b): robust to shading."""
-    return rgb / max(float(rgb.sum()), 1e-6)
+def _region_details(segments: Segments, label: int) -> dict[str, Any]:
+    """What a diagnosis says about a region: its box, pixel count and share on a support's plane."""
+    return {
+        "box_xyxy": segments.box_xyxy(label).tolist(),
+        "area_px": int(segments.stats[label, 4]),
+        "coplanar": round(float(segments.coplanar[label]), 3),
+    }
 
 
-def _mean_color(model: ObjectModel) -> np.ndarray | None:
-    if model.vertex_colors is None:
-        return None
-    return model.vertex_colors.astype(float).mean(axis=0)
+@dataclass(frozen=True)
+class _Fit:
+    """A cluster's best model (None: none fits, see ``reason``), its cost, size misfit and colour overlap."""
+
+    obj_id: int | None
+    cost: float
+    size_cost: float
+    color_overlap: float | None
+    extents: np.ndarray
+    tied: list[int]
+    reason: str
+
+    def details(self) -> dict[str, Any]:
+        return {
+            "size_cost": round(self.size_cost, 3),
+            "extent_m": self.extents.round(4).tolist(),
+            "color_overlap": None if self.color_overlap is None else round(self.color_overlap, 3),
+        }
 
 
 class DepthClusterDetector(Detector):
@@ -62,19 +119,71 @@ class DepthClusterDetector(Detector):
         max_coplanar_fraction: float = Field(
             0.8, ge=0, le=1, description="a cluster with more of its pixels on one support's plane is part of it"
         )
+        support_curve_m: float = Field(
+            0.06, ge=0, description="how far a support may curve below its plane (a sagging cloth), m; 0: planes only"
+        )
         plane_sample_stride: int = Field(4, ge=1, le=64, description="pixel stride of the points used for RANSAC")
-        depth_jump: float = Field(0.03, gt=0, description="neighbours farther apart than this × z are cut apart")
+        depth_jump: float = Field(
+            0.015, gt=0, description="neighbours farther apart than this × z are cut apart (touching objects: ~2 cm)"
+        )
+        bridge_px: int = Field(
+            2, ge=0, le=32, description="necks narrower than ~2 × this + 1 px are cut (touching objects); 0: none"
+        )
+        regrow_px: int = Field(
+            6, ge=0, le=64, description="crease-band pixels this close to a cluster join it afterwards, px; 0: never"
+        )
+        crease_angle_deg: float | None = Field(
+            40.0, gt=0, le=180, description="concave folds sharper than this are cut, deg (None: depth jumps only)"
+        )
+        crease_stride_px: int = Field(
+            3, ge=1, le=16, description="side of the pixel blocks the crease test samples, px"
+        )
+        crease_smooth_blocks: int = Field(3, ge=1, le=63, description="blocks the crease normals are smoothed over")
+        crease_baseline_px: int = Field(
+            2, ge=1, le=32, description="sample distance (blocks) of the pairs the crease test compares"
+        )
         min_area_px: int = Field(
             150, ge=1, le=10_000_000, description="smallest cluster, px at 640×480 (scaled with the resolution)"
         )
         max_depth_m: float = Field(3.0, gt=0, description="depth beyond this is ignored, m")
         size_tolerance: float = Field(0.6, gt=0, description="largest size misfit accepted (sum of 2 relative errors)")
+        oversize_weight: float = Field(
+            3.0, ge=0, description="weight of a cluster's excess over a model's size against a shortfall (occlusion)"
+        )
+        depth_weight: float = Field(
+            0.3, ge=0, description="weight of the third extent's misfit (the depth the cluster spans) in the size cost"
+        )
         same_size_margin: float = Field(0.05, ge=0, description="models within this misfit of the best tie on size")
         use_color: bool = Field(
-            True, description="break size ties by mean chromaticity when models have vertex colours"
+            True, description="weigh colour in (chromaticity histograms) when models have vertex colours"
         )
-        max_chroma_distance: float = Field(
-            0.15, gt=0, description="clusters farther than this from the model's mean chromaticity are clutter"
+        min_color_overlap: float = Field(
+            0.25, ge=0, le=1, description="clusters sharing less of their colours with a model are not it (histogram ∩)"
+        )
+        color_weight: float = Field(
+            0.5,
+            ge=0,
+            description="cost of an unshared colour share, against the size misfit (sum of 2 relative errors)",
+        )
+        split_regions: bool = Field(
+            True, description="split a rejected cluster at colour and normal edges and regroup its pieces by fit"
+        )
+        color_edge: float = Field(
+            0.06, gt=0, description="Lab colour change per px that cuts a rejected cluster (ΔE/100)"
+        )
+        group_cost: float = Field(
+            0.4,
+            ge=0,
+            description="cost of one more object when regrouping, in size misfit × the smallest cluster's area",
+        )
+        unexplained_cost: float = Field(
+            1.5, ge=0, description="cost of leaving a piece too small for any object out of every group (regrouping)"
+        )
+        clutter_cost: float = Field(
+            0.2, ge=0, description="cost of leaving a piece of no model's colours out of every group (regrouping)"
+        )
+        normal_edge_deg: float = Field(
+            30.0, gt=0, le=180, description="normal change between 3-px cells that cuts a rejected cluster, deg"
         )
 
     requires = frozenset({"depth", "mesh"})
@@ -84,54 +193,137 @@ class DepthClusterDetector(Detector):
         depth = np.where(frame.depth <= p.max_depth_m, frame.depth, 0.0).astype(np.float32)
         points = depth_to_point_map(depth, frame.intrinsics)
         diameter_m = max((m.diameter for m in models.values()), default=0.0)
-        settings = segment_settings(p, min_extent_m=p.min_support_diameters * diameter_m)
-        segments = support_free_segments(points, depth > 0, self.rng(frame), settings)
+        settings = segment_settings(p, min_extent_m=p.min_support_diameters * diameter_m, cut_both_sides=False)
+        creases = crease_edges(points, depth > 0, p)
+        segments = support_free_segments(points, depth > 0, self.rng(frame), settings, extra_edges=creases)
+        self._note_support_merges(segments)
+        segments = merge_interiors(segments)  # a container's inner wall, seen through its opening, joins it
         out: list[Detection] = []
         for label in segments.kept:
-            x, y, w, h = (int(v) for v in segments.stats[label, :4])
-            box = (slice(y, y + h), slice(x, x + w))  # the cluster's work stays inside its box
-            local = segments.labels[box] == label
-            rgb = None if frame.rgb is None else frame.rgb[box][local]
-            det = self._classify(points[box][local], rgb, segments.mask(label), segments.box_xyxy(label), models)
-            if det is not None:
-                out.append(det)
+            out.extend(self._detect_region(segments, label, points, frame, models))
         out.sort(key=lambda d: -d.score)
         return out
 
-    def _classify(
-        self, pts: np.ndarray, rgb: np.ndarray | None, mask: np.ndarray, box_xyxy: np.ndarray, models: Models
-    ) -> Detection | None:
-        """The detection of one cluster: its points (n, 3), colours (n, 3) or None, (H, W) mask and (4,) box."""
+    def _detect_region(
+        self, segments: Segments, label: int, points: np.ndarray, frame: Frame, models: Models
+    ) -> list[Detection]:
+        """The detections of one region: itself when a model fits, else its regrouped pieces (or none,
+        with the reason diagnosed)."""
         p = self.params
-        vt = point_directions(pts)
-        proj = vt[:2] @ pts.T  # (2, n): the extents are translation-free, so no centring
-        extents = proj.max(axis=1) - proj.min(axis=1)
+        min_area = p.min_area_px * segments.labels.size / (640 * 480)
+        x, y, w, h = (int(v) for v in segments.stats[label, :4])
+        box = (slice(y, y + h), slice(x, x + w))  # the cluster's work stays inside its box
+        local = segments.labels[box] == label
+        rgb = None if frame.rgb is None else frame.rgb[box]
+        counts = region_chroma_histogram(rgb[local])[0] if rgb is not None else np.zeros(N_BINS)
+        fit = self._fit(points[box][local], counts, models)
+        if fit.obj_id is not None:
+            fit = self._solid_check(fit, points[box], local, models)
+        if fit.obj_id is not None:
+            return [self._detection(fit, segments.mask(label), segments.box_xyxy(label))]
+        if p.split_regions and local.sum() >= 2 * min_area:
+            found = self._split(points[box], rgb, local, (x, y), models, min_area, frame.shape)
+            if found:
+                return found
+        merged = segments.coplanar[label] >= _MERGED_COPLANAR
+        self.diagnose(
+            "merged with the support" if merged else fit.reason, **_region_details(segments, label), **fit.details()
+        )
+        return []
+
+    def _note_support_merges(self, segments: Segments) -> None:
+        """Diagnose the regions of object size dropped for lying mostly on a support's plane."""
+        p = self.params
+        min_area = p.min_area_px * segments.labels.size / (640 * 480)
+        dropped = np.flatnonzero((segments.stats[:, 4] >= min_area) & (segments.coplanar > p.max_coplanar_fraction))
+        for label in dropped[dropped > 0]:
+            self.diagnose("merged with the support", **_region_details(segments, int(label)))
+
+    def _fit(self, pts: np.ndarray, counts: np.ndarray, models: Models) -> _Fit:
+        """The best model for a cluster's points (n, 3) and chromaticity counts (N_BINS,), or why none fits."""
+        p = self.params
+        extents = oriented_extents(pts, trim=_EXTENT_PERCENTILE)
         ids = sorted(models)
-        costs = np.array([size_cost(extents, models[i].bbox_size) for i in ids])
-        best = float(costs.min())
-        if best > p.size_tolerance:
-            return None
-        tied = [i for i, c in zip(ids, costs, strict=True) if c <= best + p.same_size_margin]
-        chosen = ids[int(np.argmin(costs))]
-        color_distance = None
-        if p.use_color and rgb is not None:
-            colors = {i: _mean_color(models[i]) for i in tied}
-            if all(c is not None for c in colors.values()):
-                seen = _chromaticity(column_mean(rgb.astype(float)))
-                dist = {i: float(np.linalg.norm(_chromaticity(colors[i]) - seen)) for i in tied}  # type: ignore[arg-type]
-                chosen = min(tied, key=dist.__getitem__)
-                color_distance = dist[chosen]
-                if color_distance > p.max_chroma_distance:
-                    return None  # the right size but the wrong colour: clutter
+        sizes = np.array([size_cost(extents, models[i].bbox_size, p.oversize_weight, p.depth_weight) for i in ids])
+        overlap = np.full(len(ids), np.nan)
+        if p.use_color and counts.sum() > 0:
+            for k, i in enumerate(ids):
+                hist = model_chroma_histogram(models[i])
+                if hist is not None:
+                    overlap[k] = histogram_overlap(counts, hist)
+        fits_size = sizes <= p.size_tolerance
+        colored = ~np.isnan(overlap)
+        fits_color = ~colored | (overlap >= p.min_color_overlap)
+        total = sizes + p.color_weight * np.where(colored, 1.0 - np.nan_to_num(overlap), 0.0)
+        ok = fits_size & fits_color
+        if not ok.any():
+            k = int(np.argmin(sizes))
+            reason = "rejected by size" if not fits_size.any() else "rejected by colour"
+            color = None if np.isnan(overlap[k]) else float(overlap[k])
+            return _Fit(None, float(total[k]), float(sizes[k]), color, extents, [], reason)
+        k = int(np.argmin(np.where(ok, total, np.inf)))
+        tied = [
+            i for i, c, good in zip(ids, sizes, fits_size, strict=True) if good and c <= sizes[k] + p.same_size_margin
+        ]
+        color = None if np.isnan(overlap[k]) else float(overlap[k])
+        return _Fit(ids[k], float(total[k]), float(sizes[k]), color, extents, tied, "")
+
+    def _split(
+        self,
+        points: np.ndarray,
+        rgb: np.ndarray | None,
+        local: np.ndarray,
+        origin: tuple[int, int],
+        models: Models,
+        min_area: float,
+        shape: tuple[int, int],
+    ) -> list[Detection]:
+        """Detections of the groups of a rejected cluster's fragments (its box's points, colours and mask)."""
+        p = self.params
+        frags = fragment_region(points, rgb, local, color_edge=p.color_edge, normal_edge_deg=p.normal_edge_deg)
+
+        def cost(pts: np.ndarray, counts: np.ndarray) -> tuple[float, object, bool]:
+            fit = self._fit(pts, counts, models)
+            if fit.obj_id is not None:
+                return fit.cost, fit, True
+            # a piece too small for any object belongs to one; a piece of the wrong colour is clutter
+            return (p.unexplained_cost if fit.reason == "rejected by size" else p.clutter_cost), fit, False
+
+        out = []
+        for group, _, fit, fits in regroup_fragments(frags, cost, group_cost_px=p.group_cost * min_area):
+            if not fits or group.sum() < min_area:
+                continue
+            fit = self._solid_check(fit, points, group, models)
+            if fit.obj_id is None:
+                continue
+            ys, xs = np.nonzero(group)
+            x0, y0 = origin
+            full = np.zeros(shape, dtype=bool)
+            full[y0 + ys, x0 + xs] = True
+            box = np.array([x0 + xs.min(), y0 + ys.min(), x0 + xs.max() + 1, y0 + ys.max() + 1], dtype=np.float64)
+            det = self._detection(fit, full, box)  # type: ignore[arg-type]
+            det.extra["split"] = True
+            out.append(det)
+        return out
+
+    def _solid_check(self, fit: _Fit, points: np.ndarray, mask: np.ndarray, models: Models) -> _Fit:
+        """The fit, or a rejection when a solid model (solidity ≥ 0.8) was fitted to a region that lies
+        behind its own outline: the inside of a container seen through its opening."""
+        model_solidity = solidity(models[fit.obj_id]) if fit.obj_id is not None else None
+        if model_solidity is None or model_solidity < _SOLID:
+            return fit
+        relief = region_relief(points, mask)
+        if relief >= -max(_CAVITY_M, _CAVITY_FRACTION * float(fit.extents.min())):
+            return fit
+        return replace(fit, obj_id=None, reason="a cavity, not a solid object")
+
+    @staticmethod
+    def _detection(fit: _Fit, mask: np.ndarray, box_xyxy: np.ndarray) -> Detection:
+        assert fit.obj_id is not None
         return Detection(
-            obj_id=chosen,
-            score=float(np.exp(-best)),
+            obj_id=fit.obj_id,
+            score=float(np.exp(-fit.size_cost)),
             bbox_xyxy=box_xyxy,
             mask=mask,
-            extra={
-                "size_cost": best,
-                "extent_m": extents.round(4).tolist(),
-                "candidates": tied,
-                "chroma_distance": color_distance,
-            },
+            extra={**fit.details(), "candidates": fit.tied},
         )

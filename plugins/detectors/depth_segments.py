@@ -16,7 +16,7 @@ import numpy as np
 from pydantic import Field
 
 from posekit.geometry.camera import depth_to_point_map
-from posekit.geometry.segments import concave_creases, merge_interiors, segment_settings, support_free_segments
+from posekit.geometry.segments import crease_edges, merge_interiors, segment_settings, support_free_segments
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame
 
@@ -77,17 +77,7 @@ class DepthSegmentDetector(Detector):
         assert frame.depth is not None
         depth = np.where(frame.depth <= p.max_depth_m, frame.depth, 0.0).astype(np.float32)
         points = depth_to_point_map(depth, frame.intrinsics)
-        creases = None
-        if p.crease_angle_deg is not None:
-            creases = concave_creases(
-                points,
-                depth > 0,
-                smooth_px=p.crease_smooth_blocks,
-                stride_px=p.crease_stride_px,
-                baseline_px=p.crease_baseline_px,
-                min_angle_deg=p.crease_angle_deg,
-                max_depth_jump=p.depth_jump,
-            )
+        creases = crease_edges(points, depth > 0, p)
         settings = segment_settings(p, min_extent_m=p.min_support_extent_m, cut_both_sides=False)
         segments = support_free_segments(points, depth > 0, self.rng(frame), settings, extra_edges=creases)
         if p.merge_interiors:

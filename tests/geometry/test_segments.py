@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import trimesh
 
 from posekit.geometry.camera import depth_to_point_map
 from posekit.geometry.segments import (
@@ -101,3 +102,63 @@ def test_a_region_seen_through_an_opening_joins_it_and_a_nearer_one_does_not() -
     assert merged.kept == [1, 3, 4]
     assert np.all(merged.labels[lab == 2] == 1) and np.all(merged.labels[lab == 4] == 4)
     assert merged.stats[1, 4] == (lab == 1).sum() + (lab == 2).sum()
+
+
+def _cloth_scene() -> tuple[np.ndarray, np.ndarray]:
+    """Point map and validity of a 1 m cloth seen from 0.8 m up at 45°: flat in the middle, 3.5 cm lower
+    at its edges, and a 20 × 2.4 × 1.5 cm tool lying flat at its centre."""
+    from posekit.geometry.render import render_scene
+    from posekit.geometry.se3 import look_at
+    from posekit.types import ObjectModel
+
+    g = np.linspace(-0.5, 0.5, 51)
+    gx, gy = np.meshgrid(g, g)
+    r2 = gx**2 + gy**2
+    verts = np.stack([gx.ravel(), gy.ravel(), (-0.024 * np.clip(r2 / 0.16 - 0.1, 0, None)).ravel()], axis=1)
+    idx = np.arange(51 * 51).reshape(51, 51)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    cam_from_world = look_at(eye=[0.0, -0.8, 0.8], target=[0.0, 0.0, 0.0], up=[0, 0, 1])
+    cloth = ((cam_from_world[:3, :3] @ verts.T).T + cam_from_world[:3, 3], faces)
+    tool_mesh = trimesh.creation.box(extents=(0.2, 0.024, 0.015))
+    tool = np.eye(4)
+    tool[2, 3] = 0.0075
+    out = render_scene(CAM, [(ObjectModel.from_arrays(1, tool_mesh.vertices, tool_mesh.faces), cam_from_world @ tool)],
+                       background=[cloth])  # fmt: skip
+    return depth_to_point_map(out.depth.astype(np.float32), CAM), out.instance == 0
+
+
+def test_a_sagging_cloth_is_removed_and_a_flat_tool_on_it_stays() -> None:
+    points, tool = _cloth_scene()
+    valid = points[..., 2] > 0
+    settings = SegmentSettings(min_extent_m=0.3, min_area_px=50, max_planes=1)
+    flat = support_free_segments(points, valid, np.random.default_rng(0), settings)
+    curved = support_free_segments(
+        points, valid, np.random.default_rng(0), SegmentSettings(**{**settings.__dict__, "curved_below_m": 0.06})
+    )
+    assert any(flat.stats[k, 4] > 2000 for k in flat.kept), "the plane alone leaves the sagging cloth as a region"
+    kept = [k for k in curved.kept if curved.stats[k, 4] > 50]
+    assert len(kept) == 1, [curved.stats[k].tolist() for k in kept]
+    found = curved.labels == kept[0]
+    assert (found & tool).sum() / (found | tool).sum() > 0.8
+
+
+def test_a_thin_neck_is_cut_and_a_shaft_stays_with_its_handle() -> None:
+    depth = np.full((240, 320), 1.0)
+    yy, xx = np.mgrid[:240, :320]
+    blob_a = (yy - 120) ** 2 + (xx - 100) ** 2 < 30**2
+    blob_b = (yy - 120) ** 2 + (xx - 200) ** 2 < 30**2
+    neck = (np.abs(yy - 120) <= 1) & (xx > 100) & (xx < 200)  # 3 px wide
+    handle = (np.abs(yy - 200) < 8) & (xx > 40) & (xx < 120)
+    shaft = (np.abs(yy - 200) <= 1) & (xx >= 120) & (xx < 220)  # 3 px wide, 100 px long
+    objects = blob_a | blob_b | neck | handle | shaft
+    depth[objects] = 0.9
+    points = depth_to_point_map(depth, CAM)
+    plain = SegmentSettings(min_extent_m=0.3, min_area_px=50, cut_both_sides=False)
+    cut = SegmentSettings(**{**plain.__dict__, "bridge_px": 2})
+    one = support_free_segments(points, depth > 0, np.random.default_rng(0), plain)
+    two = support_free_segments(points, depth > 0, np.random.default_rng(0), cut)
+    assert one.labels[120, 100] == one.labels[120, 200]  # joined by the neck
+    assert two.labels[120, 100] != two.labels[120, 200] and two.labels[120, 100] in two.kept
+    assert two.labels[200, 215] == two.labels[200, 80]  # the shaft's tip belongs to the handle
+    assert two.stats[two.labels[200, 80], 4] == (handle | shaft).sum()

@@ -192,7 +192,46 @@ def test_retail_fallen_cup_on_the_shelf_is_found(retail_frame) -> None:
     # every detection is one of the cups, with its class (no shelf edges, no clutter)
     assert len(dets) == len(frame.gt) and all(iou[i].max() >= 0.5 for i in range(len(dets)))
     assert all(dets[i].obj_id == frame.gt[k].obj_id for i, k in best.items())
-    # the old set-up (3 planes, all removed whatever their size) merges it with the shelf's back
-    old = DepthClusterDetector({"max_planes": 3, "min_plane_fraction": 0.1, "min_support_diameters": 0.0})
-    old_boxes = np.array([d.bbox_xyxy for d in old.detect(frame=frame, models=retail_models)]).reshape(-1, 4)
-    assert box_iou(old_boxes, on_shelf.bbox_visib_xyxy[None]).max(initial=0.0) < 0.5
+
+
+def _carton_models() -> dict[int, ObjectModel]:
+    out = {}
+    for obj_id, color in ((1, (200, 30, 30)), (2, (30, 60, 200))):
+        mesh = trimesh.creation.box(extents=(0.06, 0.10, 0.16))
+        out[obj_id] = ObjectModel.from_arrays(
+            obj_id, mesh.vertices, mesh.faces, vertex_colors=np.tile(color, (len(mesh.vertices), 1))
+        )
+    return out
+
+
+def touching_cartons_scene() -> tuple[Frame, np.ndarray]:
+    """A red and a blue 6 × 10 × 16 cm carton standing side by side on a table, touching, fronts flush."""
+    cam_from_world = look_at(eye=[0.0, -0.55, 0.45], target=[0.0, 0.0, 0.06], up=[0, 0, 1])
+    cams = []
+    for x in (-0.03, 0.03):
+        m = np.eye(4)
+        m[:3, 3] = [x, 0.0, 0.08]
+        cams.append(cam_from_world @ m)
+    table_v = transform_points(cam_from_world, np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0.0]]))
+    cartons = _carton_models()
+    out = render_scene(INTR, [(cartons[1], cams[0]), (cartons[2], cams[1])],
+                       background=[(table_v, np.array([[0, 1, 2], [0, 2, 3]]))])  # fmt: skip
+    rgb = np.full((*out.depth.shape, 3), 120, np.uint8)
+    rgb[out.instance == 0] = (200, 30, 30)
+    rgb[out.instance == 1] = (30, 60, 200)
+    return Frame(rgb=rgb, depth=out.depth.astype(np.float32), intrinsics=INTR), out.instance
+
+
+def test_touching_cartons_are_split_by_colour_and_a_merge_says_why() -> None:
+    frame, instance = touching_cartons_scene()
+    dets = DepthClusterDetector().detect(frame=frame, models=_carton_models())
+    by_id = {d.obj_id: d for d in dets}
+    assert set(by_id) == {1, 2}, [(d.obj_id, d.extra) for d in dets]
+    for obj_id, inst in ((1, 0), (2, 1)):
+        gt = instance == inst
+        assert (by_id[obj_id].mask & gt).sum() / (by_id[obj_id].mask | gt).sum() > 0.8
+    # without the split the pair is one cluster too wide for either carton, and the detector says so
+    plain = DepthClusterDetector({"split_regions": False})
+    assert plain.detect(frame=frame, models=_carton_models()) == []
+    reasons = [d["reason"] for d in plain.last_diagnostics if d["area_px"] > 1000]
+    assert reasons == ["rejected by size"], plain.last_diagnostics

@@ -18,7 +18,7 @@ from posekit.datasets.models.loading import (
     load_mesh,
     load_models,
 )
-from posekit.datasets.models.surface import MeshWarning, sample_points, surface_centroid, volume_centroid
+from posekit.datasets.models.surface import MeshWarning, sample_points, solidity, surface_centroid, volume_centroid
 from posekit.datasets.models.symmetry import detect_symmetries
 
 __all__ = [
@@ -34,6 +34,7 @@ __all__ = [
     "load_mesh",
     "load_models",
     "sample_points",
+    "solidity",
     "surface_centroid",
     "volume_centroid",
     "write_models",

@@ -1,8 +1,9 @@
-"""Surface measures of a model: area-weighted centroid, centre of mass, uniform surface samples."""
+"""Surface measures of a model: area-weighted centroid, centre of mass, solidity, uniform surface samples."""
 
 from __future__ import annotations
 
 import warnings
+import weakref
 
 import numpy as np
 
@@ -53,6 +54,22 @@ def volume_centroid(model: ObjectModel) -> np.ndarray:
         stacklevel=2,
     )
     return surface_centroid(model)
+
+
+_SOLIDITY: weakref.WeakKeyDictionary[ObjectModel, float | None] = weakref.WeakKeyDictionary()
+
+
+def solidity(model: ObjectModel) -> float | None:
+    """Volume over convex-hull volume, 0..1 (cached): ~1 for a carton or a can, small for a cup or a
+    pitcher, whose opening shows a cavity; None when the mesh is not watertight (no volume)."""
+    if model in _SOLIDITY:
+        return _SOLIDITY[model]
+    mesh = trimesh.Trimesh(vertices=model.vertices, faces=model.faces, process=True)
+    out = None
+    if mesh.is_watertight and abs(mesh.volume) > 1e-12 * model.diameter**3:
+        out = float(min(1.0, abs(mesh.volume) / max(mesh.convex_hull.volume, 1e-300)))
+    _SOLIDITY[model] = out
+    return out
 
 
 def sample_points(model: ObjectModel, n: int, rng: np.random.Generator | int) -> tuple[np.ndarray, np.ndarray]:
