@@ -2,7 +2,7 @@
 
 A method that trains something per object (PPF hash tables, LINEMOD templates, PAPE view sets)
 builds it once per distinct mesh: :func:`model_content_hash` digests the vertices, faces,
-colours and the annotations a method may read, so two loads of one mesh share an entry and an
+colours, texture and the annotations a method may read, so two loads of one mesh share an entry and an
 edited mesh never reuses a stale one. :class:`TrainedModelCache` keeps the entries in memory and,
 when given a directory, on disk as ``.npz`` files that any later process reuses.
 """
@@ -29,9 +29,12 @@ T = TypeVar("T")
 
 
 def model_content_hash(model: ObjectModel) -> str:
-    """A 16-hex-digit digest of the model's geometry, colours, symmetries and annotations."""
+    """A 16-hex-digit digest of the model's geometry, colours, texture, symmetries and annotations."""
     h = hashlib.sha1()
-    for arr in (model.vertices, model.faces, model.vertex_colors, model.vertex_normals):
+    arrays = [model.vertices, model.faces, model.vertex_colors, model.vertex_normals]
+    if model.texture is not None:  # appended only when present: untextured models keep their keys
+        arrays += [model.uv, model.texture]
+    for arr in arrays:
         if arr is None:
             h.update(b"-")
             continue

@@ -372,7 +372,11 @@ class ObjectModel:
         symmetries_continuous: tuple of {"axis": (3,), "offset": (3,) metres}.
         annotations: posekit-specific per-object data (keypoints, grasp points, ...) as read
             from the ``posekit`` key of models_info, in metres.
-        vertex_colors: (N, 3) uint8 or None.
+        vertex_colors: (N, 3) uint8 or None; a textured model's are its texture sampled at the
+            vertices' uv (for consumers that read colours per vertex).
+        uv: (N, 2) float32 or float64 texture coordinates per vertex, or None: u to the right and v
+            up (trimesh's and OpenGL's convention), 0..1 across the image and wrapping outside.
+        texture: (h, w, 3) uint8 RGB image that ``uv`` indexes, or None; given with ``uv`` or not at all.
     """
 
     obj_id: int
@@ -387,6 +391,8 @@ class ObjectModel:
     symmetries_continuous: tuple[dict[str, np.ndarray], ...] = ()
     annotations: dict[str, Any] = field(default_factory=dict)
     vertex_colors: np.ndarray | None = None
+    uv: np.ndarray | None = None
+    texture: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         where = f"model {self.obj_id}"
@@ -410,6 +416,9 @@ class ObjectModel:
         if self.vertex_colors is not None:
             colors = _as_array(f"{where}.vertex_colors", self.vertex_colors, (len(verts), 3), dtype=np.uint8)
             _set(self, "vertex_colors", _readonly(colors))
+        uv, texture = _checked_texture(where, len(verts), self.uv, self.texture)
+        _set(self, "uv", uv)
+        _set(self, "texture", texture)
         if not np.isfinite(self.diameter) or self.diameter <= 0:
             raise InputError(f"{where}.diameter: must be > 0 metres, got {self.diameter!r}")
         _set(self, "diameter", float(self.diameter))
@@ -458,6 +467,21 @@ class ObjectModel:
     @property
     def is_symmetric(self) -> bool:
         return bool(self.symmetries_discrete or self.symmetries_continuous)
+
+
+def _checked_texture(where: str, n_vertices: int, uv: Any, texture: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Validated read-only ``uv`` (N, 2) and ``texture`` (h, w, 3) uint8 of a model, or (None, None)."""
+    if (uv is None) != (texture is None):
+        given, lacking = ("uv", "texture") if texture is None else ("texture", "uv")
+        raise InputError(f"{where}.{lacking}: missing; a model with {given} needs both uv (N, 2) and texture (h, w, 3)")
+    if uv is None:
+        return None, None
+    dtype = np.float32 if np.asarray(uv).dtype == np.float32 else np.float64
+    uv_arr = _finite(f"{where}.uv", _as_array(f"{where}.uv", uv, (n_vertices, 2), dtype=dtype))
+    image = np.asarray(texture)
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3 or 0 in image.shape:
+        raise InputError(f"{where}.texture: expected a non-empty (h, w, 3) uint8 RGB image, got {_describe(image)}")
+    return _readonly(uv_arr), _readonly(np.ascontiguousarray(image))
 
 
 def mesh_diameter(vertices: np.ndarray) -> float:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 
+import numpy as np
 import trimesh
 
 from posekit.modelcache import model_content_hash, model_key
@@ -30,3 +32,15 @@ def test_a_new_model_never_inherits_a_collected_models_key() -> None:
         del model
         gc.collect()
     assert len(keys) == 4
+
+
+def test_the_key_covers_the_texture_and_its_uv() -> None:
+    plain = _box_model(1, (0.06, 0.04, 0.10))
+    uv = np.zeros((len(plain.vertices), 2))
+    texture = np.zeros((2, 2, 3), np.uint8)
+    textured = dataclasses.replace(plain, uv=uv, texture=texture)
+    other_texel = dataclasses.replace(plain, uv=uv, texture=np.where(np.arange(2)[:, None, None], 9, texture))
+    other_uv = dataclasses.replace(plain, uv=uv + 0.5, texture=texture)
+    keys = {model_content_hash(m) for m in (plain, textured, other_texel, other_uv)}
+    assert len(keys) == 4
+    assert model_content_hash(dataclasses.replace(textured)) == model_content_hash(textured)

@@ -164,6 +164,32 @@ def test_object_model_from_arrays_and_errors() -> None:
         ObjectModel.from_arrays(5, np.array([[0, 0, np.inf]]), np.zeros((0, 3), int))
 
 
+def test_object_model_texture_fields_are_validated_and_read_only() -> None:
+    verts = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.2, 0]], float)
+    faces = np.array([[0, 1, 2]])
+    uv = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], np.float32)
+    texture = np.zeros((4, 8, 3), np.uint8)
+    model = ObjectModel.from_arrays(7, verts, faces, uv=uv, texture=texture)
+    assert model.uv.dtype == np.float32 and model.texture.shape == (4, 8, 3)
+    assert not model.uv.flags.writeable and not model.texture.flags.writeable
+    assert ObjectModel.from_arrays(7, verts, faces, uv=uv.astype(int), texture=texture).uv.dtype == np.float64
+    bad = [
+        ({"uv": uv}, r"model 7\.texture: missing; a model with uv needs both"),
+        ({"texture": texture}, r"model 7\.uv: missing; a model with texture needs both"),
+        ({"uv": uv[:2], "texture": texture}, r"model 7\.uv: expected shape \(3, 2\), got array of shape \(2, 2\)"),
+        ({"uv": np.where(uv > 0, np.nan, uv), "texture": texture}, r"model 7\.uv: contains non-finite value nan"),
+        (
+            {"uv": uv, "texture": texture.astype(np.float32)},
+            r"model 7\.texture: expected a non-empty \(h, w, 3\) uint8",
+        ),
+        ({"uv": uv, "texture": texture[..., :2]}, r"model 7\.texture: .*shape \(4, 8, 2\)"),
+        ({"uv": uv, "texture": np.zeros((0, 8, 3), np.uint8)}, r"model 7\.texture: expected a non-empty"),
+    ]
+    for kwargs, message in bad:
+        with pytest.raises(InputError, match=message):
+            ObjectModel.from_arrays(7, verts, faces, **kwargs)
+
+
 def test_without_gt_shares_the_validated_images_and_drops_only_the_gt() -> None:
     depth = np.full((48, 64), 0.5, dtype=np.float32)
     gt = GroundTruthInstance(obj_id=1, cam_from_obj=np.eye(4))

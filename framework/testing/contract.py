@@ -150,7 +150,7 @@ for _op in (
 ).split():
     setattr(_Absent, f"__{_op}__", _Absent._read)
 
-_MESH_FIELDS = ("vertices", "faces", "vertex_normals", "vertex_colors")
+_MESH_FIELDS = ("vertices", "faces", "vertex_normals", "vertex_colors", "uv", "texture")
 
 
 def _without_mesh(model: ObjectModel, log: list[str]) -> ObjectModel:
