@@ -1,4 +1,4 @@
-"""Shaded colour renders of one model: interpolated vertex colours, smooth normals, Blinn–Phong.
+"""Shaded colour renders of one model: texture or interpolated vertex colours, smooth normals, Blinn–Phong.
 
 Shared by the cut-and-paste shots (:mod:`posekit.learn.data.shots`) and the LINEMOD templates
 (:mod:`posekit.features.linemod`): :func:`shot_lights` gives a fixed studio set-up or random
@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-from posekit.datasets.textures import Light, blinn_phong, corner_normals, vertex_rgb
+from posekit.datasets.albedo import barycentric_weights, surface_rgb
+from posekit.datasets.textures import Light, blinn_phong, corner_normals
 from posekit.geometry.render import RenderOutput
 from posekit.types import CameraIntrinsics, ObjectModel
 
@@ -47,7 +48,8 @@ def shot_lights(rng: np.random.Generator | None, randomise: bool) -> tuple[list[
 def shade_render(
     model: ObjectModel, out: RenderOutput, intr: CameraIntrinsics, rot: np.ndarray, lights: list[Light], ambient: float
 ) -> np.ndarray:
-    """(H, W, 3) float32 linear colours of a render: interpolated vertex colours, smooth normals, Blinn–Phong.
+    """(H, W, 3) float32 linear colours of a render: surface colours (texture or vertex colours), smooth
+    normals, Blinn–Phong.
 
     Args:
         model: the one model rendered (``out`` from ``render_scene(..., uvs=True)``).
@@ -61,9 +63,8 @@ def shade_render(
     idx = np.flatnonzero(out.depth.reshape(-1) > 0)
     face = out.face.reshape(-1)[idx]
     assert out.uv is not None
-    uv = out.uv.reshape(-1, 2)[idx]
-    wts = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
-    albedo = np.einsum("kc,kcd->kd", wts, vertex_rgb(model)[model.faces[face]]).astype(np.float32)
+    wts = barycentric_weights(out.uv.reshape(-1, 2)[idx])
+    albedo = surface_rgb(model, face, wts)
     normals = np.einsum("kc,kcd->kd", wts, corner_normals(model)[face]) @ rot.T
     geometric = out.normals.reshape(-1, 3)[idx]
     normals *= np.where(np.einsum("kd,kd->k", normals, geometric) < 0, -1.0, 1.0)[:, None]

@@ -42,6 +42,8 @@ __all__ = [
     "corner_normals",
     "fbm",
     "make_texture",
+    "remap_points",
+    "remap_wrapped",
     "sensor_rgb",
     "value_noise",
     "vertex_rgb",
@@ -149,18 +151,7 @@ class Texture:
         Returns:
             (N, 3) float32 RGB.
         """
-        n = len(x)
-        if n == 0:
-            return np.zeros((0, 3), dtype=np.float32)
-        cols = min(n, 4096)  # remap maps are images: fold the list into rows (< 32767 each way)
-        rows = -(-n // cols)
-        if rows * cols != n:
-            mx = np.zeros(rows * cols, dtype=np.float32)
-            my = np.zeros(rows * cols, dtype=np.float32)
-            mx[:n], my[:n] = x, y
-        else:
-            mx, my = np.ascontiguousarray(x, np.float32), np.ascontiguousarray(y, np.float32)
-        return self.remap(mx.reshape(rows, cols), my.reshape(rows, cols)).reshape(-1, 3)[:n]
+        return remap_points(self.image, x, y)
 
     def remap(self, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
         """Bilinear, wrap-around lookup of a whole image of texel coordinates.
@@ -171,17 +162,54 @@ class Texture:
         Returns:
             (R, C, 3) float32 RGB.
         """
-        h, w = self.image.shape[:2]
-        # remap wraps (BORDER_WRAP) but holds coordinates in 16-bit fixed point: fold far ones first
-        if max(-float(map_x.min()), float(map_x.max()), -float(map_y.min()), float(map_y.max())) > 30000:
-            map_x, map_y = np.mod(map_x, np.float32(w)), np.mod(map_y, np.float32(h))
-        return cv2.remap(
-            self.image,
-            np.ascontiguousarray(map_x, np.float32),
-            np.ascontiguousarray(map_y, np.float32),
-            interpolation=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_WRAP,
-        )
+        return remap_wrapped(self.image, map_x, map_y)
+
+
+def remap_points(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear, wrap-around lookup of an image at N points (texel (i, j) has its centre at x = j, y = i).
+
+    Args:
+        image: (h, w, k) float32 or uint8, k ≤ 4 channels.
+        x, y: (N,) texel coordinates.
+
+    Returns:
+        (N, k) values of ``image``'s dtype (uint8 lookups are rounded).
+    """
+    n = len(x)
+    if n == 0:
+        return np.zeros((0, image.shape[2]), dtype=image.dtype)
+    cols = min(n, 4096)  # remap maps are images: fold the list into rows (< 32767 each way)
+    rows = -(-n // cols)
+    if rows * cols != n:
+        mx = np.zeros(rows * cols, dtype=np.float32)
+        my = np.zeros(rows * cols, dtype=np.float32)
+        mx[:n], my[:n] = x, y
+    else:
+        mx, my = np.ascontiguousarray(x, np.float32), np.ascontiguousarray(y, np.float32)
+    return remap_wrapped(image, mx.reshape(rows, cols), my.reshape(rows, cols)).reshape(rows * cols, -1)[:n]
+
+
+def remap_wrapped(image: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
+    """Bilinear, wrap-around lookup of an image at an image of texel coordinates.
+
+    Args:
+        image: (h, w, k) float32 or uint8, k ≤ 4 channels.
+        map_x, map_y: (R, C) texel coordinates, R and C below 32767.
+
+    Returns:
+        (R, C, k) values of ``image``'s dtype.
+    """
+    h, w = image.shape[:2]
+    # remap wraps (BORDER_WRAP) but holds coordinates in 16-bit fixed point: fold far ones first
+    if max(-float(map_x.min()), float(map_x.max()), -float(map_y.min()), float(map_y.max())) > 30000:
+        map_x, map_y = np.mod(map_x, np.float32(w)), np.mod(map_y, np.float32(h))
+    return cv2.remap(
+        image,
+        np.ascontiguousarray(map_x, np.float32),
+        np.ascontiguousarray(map_y, np.float32),
+        interpolation=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_WRAP,
+    )
 
 
 def _grid(size_m: float, texel_m: float) -> tuple[np.ndarray, np.ndarray, int]:

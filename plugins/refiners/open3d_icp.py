@@ -42,7 +42,9 @@ class Open3dIcpParams(StageParams, RegionSettings):
     )
     relative_fitness: float = Field(1e-6, gt=0, description="ICPConvergenceCriteria.relative_fitness (default 1e-6)")
     relative_rmse: float = Field(1e-6, gt=0, description="ICPConvergenceCriteria.relative_rmse (default 1e-6)")
-    use_color: bool = Field(False, description="colored ICP when the frame has RGB and the model vertex colours")
+    use_color: bool = Field(
+        False, description="colored ICP when the frame has RGB and the model colours (texture or vertex)"
+    )
     lambda_geometric: float = Field(
         0.968, gt=0, le=1, description="colored ICP weight of the geometric term (Open3D default 0.968)"
     )
@@ -104,7 +106,8 @@ class Open3dICP(Refiner):
                 for i in idx:
                     out[i] = unchanged_hypothesis(hypotheses[i], f"fewer than 3 scene points in the {region} region")
                 continue
-            color = bool(p.use_color and frame.rgb is not None and model.vertex_colors is not None)
+            has_color = model.vertex_colors is not None or model.texture is not None
+            color = bool(p.use_color and frame.rgb is not None and has_color)
             source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scene))
             if color:
                 assert frame.rgb is not None
@@ -136,14 +139,15 @@ class Open3dICP(Refiner):
 
 
 def _sample_colors(model: ObjectModel, points: np.ndarray, n_dense: int = 50_000) -> np.ndarray:
-    """(N, 3) colours in [0, 1] of surface points: vertex colours interpolated on the surface.
+    """(N, 3) colours in [0, 1] of surface points: the texture, or vertex colours interpolated on the surface.
 
     A dense area-uniform sampling with barycentrically interpolated colours (fixed seed) is
     looked up at the nearest dense sample of each point.
     """
     from scipy.spatial import cKDTree
 
-    assert model.vertex_colors is not None
+    from posekit.datasets.albedo import surface_rgb
+
     tris = model.vertices[model.faces]  # (F, 3, 3)
     areas = 0.5 * np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1)
     gen = np.random.default_rng(0)
@@ -153,9 +157,13 @@ def _sample_colors(model: ObjectModel, points: np.ndarray, n_dense: int = 50_000
     u, v = np.where(flip, 1.0 - u, u), np.where(flip, 1.0 - v, v)
     bary = np.stack([1.0 - u - v, u, v], axis=1)
     dense = np.einsum("nk,nkd->nd", bary, tris[face])
-    colors = np.einsum("nk,nkc->nc", bary, model.vertex_colors[model.faces[face]].astype(np.float64))
+    if model.texture is not None:
+        colors = surface_rgb(model, face, bary).astype(np.float64)
+    else:
+        assert model.vertex_colors is not None
+        colors = np.einsum("nk,nkc->nc", bary, model.vertex_colors[model.faces[face]].astype(np.float64)) / 255.0
     _, nearest = cKDTree(dense).query(points)
-    return np.clip(colors[nearest] / 255.0, 0.0, 1.0)
+    return np.clip(colors[nearest], 0.0, 1.0)
 
 
 def _orthonormal(rot: np.ndarray) -> np.ndarray:

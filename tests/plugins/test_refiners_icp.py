@@ -12,6 +12,7 @@ import dataclasses
 import numpy as np
 import pytest
 import trimesh
+from textured import COLOR_A, COLOR_B, textured_box
 
 from posekit.errors import ConfigError, InputError
 from posekit.geometry.camera import depth_pyramid, depth_to_point_map
@@ -33,7 +34,7 @@ from posekit.plugins.refiners.multistart_icp import (
     select_start,
     start_poses,
 )
-from posekit.plugins.refiners.open3d_icp import Open3dICP
+from posekit.plugins.refiners.open3d_icp import Open3dICP, _sample_colors
 from posekit.plugins.refiners.point_to_point_icp import PointToPointICP
 from posekit.plugins.refiners.projective_icp import ProjectiveICP, ProjectiveIcpParams
 from posekit.registration import (
@@ -447,3 +448,11 @@ def test_mask_centroid_starts_recover_a_hypothesis_far_off_the_object() -> None:
     t_placed, r_placed = _errors(placed.cam_from_obj)
     assert t_plain > 20.0
     assert t_placed < 3.0 and r_placed < 2.0
+
+
+def test_colored_icp_reads_a_textured_model_at_its_texels() -> None:
+    model = textured_box()
+    # the centres of the +z face's four cells (u along +x, v along +y): A B / B A from the top
+    points = np.array([[-0.025, 0.025, 0.05], [0.025, 0.025, 0.05], [-0.025, -0.025, 0.05], [0.025, -0.025, 0.05]])
+    colors = _sample_colors(model, points)
+    np.testing.assert_allclose(colors * 255, [COLOR_A, COLOR_B, COLOR_B, COLOR_A], atol=0.5)

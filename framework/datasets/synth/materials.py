@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from posekit.datasets.albedo import barycentric_weights, surface_rgb
 from posekit.datasets.synth.background import _Background
 from posekit.datasets.synth.camera import _ray_tables, _RayTables
 from posekit.datasets.synth.scene import Placement
@@ -19,7 +20,6 @@ cv2 = lazy_module("cv2")
 
 _FLAT_SHADED: weakref.WeakKeyDictionary[ObjectModel, bool] = weakref.WeakKeyDictionary()
 _UNIFORM_RGB: weakref.WeakKeyDictionary[ObjectModel, np.ndarray | None] = weakref.WeakKeyDictionary()
-_CORNER_RGB: weakref.WeakKeyDictionary[ObjectModel, np.ndarray] = weakref.WeakKeyDictionary()
 
 
 def _flat_shaded(model: ObjectModel) -> bool:
@@ -36,22 +36,14 @@ def _flat_shaded(model: ObjectModel) -> bool:
 
 
 def _uniform_rgb(model: ObjectModel) -> np.ndarray | None:
-    """(3,) float32 colour when all of a model's vertices have it, else None (cached per model)."""
+    """(3,) float32 colour of an untextured model whose vertices all have it, else None (cached per model)."""
     if model in _UNIFORM_RGB:
         return _UNIFORM_RGB[model]
     rgb = vertex_rgb(model)
-    out = rgb[0].copy() if len(rgb) and bool(np.all(rgb == rgb[0])) else None
+    uniform = model.texture is None and len(rgb) and bool(np.all(rgb == rgb[0]))
+    out = rgb[0].copy() if uniform else None
     _UNIFORM_RGB[model] = out
     return out
-
-
-def _corner_rgb(model: ObjectModel) -> np.ndarray:
-    """(M, 3, 3) float32 vertex colours of each face corner (cached per model)."""
-    cached = _CORNER_RGB.get(model)
-    if cached is None:
-        cached = np.ascontiguousarray(vertex_rgb(model)[model.faces])
-        _CORNER_RGB[model] = cached
-    return cached
 
 
 def fill_materials(
@@ -67,8 +59,8 @@ def fill_materials(
 
     The background is textured at every pixel its cast hits (objects overwrite theirs), which
     avoids gathering the background pixels when it fills the view. Object pixels are grouped
-    by instance with one stable sort; their colours and shading normals are interpolated with
-    the renderer's barycentric coordinates.
+    by instance with one stable sort; their colours (texture or vertex colours) and shading normals
+    are interpolated with the renderer's barycentric coordinates.
     """
     _background_materials(background, maps, world_from_cam, intr)
     obj_px = np.flatnonzero(maps.instance >= 0)
@@ -127,7 +119,7 @@ def _object_materials(
         idx: (k,) flat indices of the instance's visible pixels.
         place, pose: the instance and its (4, 4) ``cam_from_obj``.
         face: (k,) the face each pixel sees.
-        uv: (H·W, 2) the renderer's barycentric coordinates of every pixel.
+        uv: (H·W, 2) the renderer's barycentric coordinates (u, v) of every pixel.
         tables: the camera's ray tables.
         shade_n: (3, n) shading normals so far, or None while they equal the geometric normals.
 
@@ -136,11 +128,10 @@ def _object_materials(
     """
     model = place.model
     rot = pose[:3, :3]
-    u, v = uv[idx, 0], uv[idx, 1]
-    wts = np.stack([1.0 - u - v, u, v], axis=1)  # Embree's barycentric weights
+    wts = barycentric_weights(uv[idx])
     col = _uniform_rgb(model)
-    if col is None:
-        col = np.einsum("kc,kcd->kd", wts, _corner_rgb(model)[face])
+    if col is None:  # the texture or the vertex colours, per pixel
+        col = surface_rgb(model, face, wts)
     if place.residue:
         p_obj = (tables.rays_aos[idx].astype(np.float64) * maps.depth[idx, None] - pose[:3, 3]) @ rot
         col = apply_residue(np.broadcast_to(col, (len(idx), 3)), p_obj, place.residue)
