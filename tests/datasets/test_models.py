@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import warnings
@@ -12,10 +13,12 @@ import trimesh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
+from textured import COLOR_A, COLOR_B, box_arrays, checker_texture, textured_box, write_obj, write_ply, write_texture
 from trimesh.exchange.ply import export_ply
 
 from posekit.datasets.models import (
     MeshWarning,
+    TextureWarning,
     UnitsWarning,
     compute_models_info,
     detect_symmetries,
@@ -160,6 +163,128 @@ def test_load_models_folder_and_file(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(DatasetError, match="no mesh files"):
         load_models(tmp_path / "empty")
+
+
+# --------------------------------------------------------------------------------------------
+# Textured meshes
+# --------------------------------------------------------------------------------------------
+
+
+def _label_colours(uv: np.ndarray) -> np.ndarray:
+    """(N, 3) the checker's texel at each of the box's corner uv: B where u and v are on the same side of 0.5."""
+    same_side = (uv[:, 0] < 0.5) == (uv[:, 1] < 0.5)
+    return np.where(same_side[:, None], np.uint8(COLOR_B), np.uint8(COLOR_A)).astype(np.uint8)
+
+
+def _sorted_rows(*columns: np.ndarray) -> np.ndarray:
+    rows = np.round(np.hstack(columns), 6)
+    return rows[np.lexsort(rows.T[::-1])]
+
+
+@pytest.mark.parametrize("uv_names", [("texture_u", "texture_v"), ("s", "t")])
+def test_textured_ply_keeps_uv_and_texture(tmp_path, uv_names):
+    write_ply(tmp_path / "box.ply", uv_names=uv_names)
+    write_texture(tmp_path / "box.png")
+    model = load_mesh(tmp_path / "box.ply")  # millimetres, guessed
+    verts, faces, uv = box_arrays()
+    np.testing.assert_allclose(model.vertices, verts, atol=1e-9)
+    np.testing.assert_array_equal(model.faces, faces)
+    np.testing.assert_allclose(model.uv, uv, atol=1e-7)  # the mm → m scale leaves uv alone
+    np.testing.assert_array_equal(model.texture, checker_texture())
+    np.testing.assert_array_equal(model.vertex_colors, _label_colours(uv))  # the texture at each vertex
+    assert np.all(model.vertex_colors[0::4] == COLOR_B) and np.all(model.vertex_colors[1::4] == COLOR_A)
+
+
+def test_textured_obj_with_mtl_and_png_keeps_uv_and_texture(tmp_path):
+    write_obj(tmp_path / "box.obj")
+    write_texture(tmp_path / "box.png")
+    model = load_mesh(tmp_path / "box.obj", units="mm")
+    verts, _, uv = box_arrays()
+    # trimesh orders an OBJ's vertices by their (v, vt) pairs: compare the pairs
+    np.testing.assert_allclose(_sorted_rows(model.vertices, model.uv), _sorted_rows(verts, uv), atol=1e-6)
+    np.testing.assert_array_equal(model.texture, checker_texture())
+    np.testing.assert_array_equal(model.vertex_colors, _label_colours(model.uv))
+    corners = model.vertices[model.faces]
+    assert np.allclose(np.abs(corners).max(axis=(1, 2)), 0.05)  # faces still index the box's corners
+
+
+@pytest.mark.parametrize(
+    ("write", "message"),
+    [
+        (lambda d: write_ply(d / "box.ply"), r"box\.ply: box\.png not found in the mesh's folder"),
+        (lambda d: write_obj(d / "box.obj"), r"box\.obj: box\.png not found in the mesh's folder"),
+        (
+            lambda d: (write_obj(d / "box.obj"), (d / "box.mtl").unlink()),
+            r"box\.obj: box\.mtl not found in the mesh's folder",
+        ),
+    ],
+)
+def test_a_missing_texture_warns_and_loads_the_mesh_untextured(tmp_path, write, message):
+    write(tmp_path)
+    path = next(p for p in tmp_path.iterdir() if p.suffix in (".ply", ".obj"))
+    with pytest.warns(TextureWarning, match=message):
+        model = load_mesh(path, units="mm")
+    assert model.uv is None and model.texture is None and model.vertex_colors is None
+    assert len(model.faces) == 12
+
+
+def test_ply_uv_without_a_texture_file_is_no_texture(tmp_path):
+    write_ply(tmp_path / "box.ply", image=None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model = load_mesh(tmp_path / "box.ply", units="mm")
+    assert model.uv is None and model.texture is None and model.vertex_colors is None  # not trimesh's grey stand-in
+
+
+def test_parts_with_two_images_keep_vertex_colours_and_warn(tmp_path):
+    verts, faces, uv = box_arrays()
+    lines = ["mtllib two.mtl"]
+    lines += [f"v {x * 1000:.6f} {y * 1000:.6f} {z * 1000:.6f}" for x, y, z in verts]
+    lines += [f"vt {u:.6f} {v:.6f}" for u, v in uv]
+    for name, part in (("first", faces[:6]), ("second", faces[6:])):
+        lines.append(f"usemtl {name}")
+        lines += [f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}" for a, b, c in part]
+    (tmp_path / "two.obj").write_text("\n".join(lines) + "\n")
+    (tmp_path / "two.mtl").write_text("newmtl first\nmap_Kd a.png\nnewmtl second\nmap_Kd b.png\n")
+    write_texture(tmp_path / "a.png")
+    write_texture(tmp_path / "b.png", checker_texture()[:, ::-1])
+    with pytest.warns(TextureWarning, match=r"two\.obj: 2 of 2 parts are textured, not all with one image"):
+        model = load_mesh(tmp_path / "two.obj", units="mm")
+    assert model.texture is None and model.uv is None
+    assert model.vertex_colors is not None and len(model.vertex_colors) == len(model.vertices)
+    assert {tuple(c) for c in model.vertex_colors} == {COLOR_A, COLOR_B}
+
+
+def test_write_models_writes_a_textured_model_as_bop_does(tmp_path):
+    base = textured_box(obj_id=4)
+    # uv outside 0..1 (they wrap) and not all float32 numbers: what is written is their float32 value
+    model = dataclasses.replace(base, uv=base.uv + np.array([2.0, -1.0]) + 1e-9)
+    write_models({4: model, 5: box_model(obj_id=5)}, tmp_path / "a")
+    ply = (tmp_path / "a" / "obj_000004.ply").read_bytes()
+    header = ply[: ply.index(b"end_header")].decode().splitlines()
+    assert header[:3] == ["ply", "format binary_little_endian 1.0", "comment TextureFile obj_000004.png"]
+    assert "property float texture_u" in header and "property float texture_v" in header
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == [
+        "models_info.json",
+        "obj_000004.ply",
+        "obj_000004.png",
+        "obj_000005.ply",
+    ]
+    loaded = load_models(tmp_path / "a")
+    again = loaded[4]
+    np.testing.assert_array_equal(again.texture, model.texture)
+    np.testing.assert_array_equal(again.uv, model.uv.astype(np.float32))
+    np.testing.assert_allclose(again.vertices, model.vertices, atol=1e-7)
+    np.testing.assert_array_equal(again.faces, model.faces)
+    np.testing.assert_array_equal(again.vertex_colors, _label_colours(base.uv))
+    assert loaded[5].texture is None and loaded[5].uv is None
+    write_models({4: model, 5: box_model(obj_id=5)}, tmp_path / "b")  # the same models, the same bytes
+    for name in ("obj_000004.ply", "obj_000004.png", "obj_000005.ply"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+    write_models(loaded, tmp_path / "c")  # now with its vertex colours too
+    third = load_models(tmp_path / "c")[4]
+    for field in ("vertices", "faces", "uv", "texture", "vertex_colors"):
+        np.testing.assert_array_equal(getattr(third, field), getattr(again, field), err_msg=field)
 
 
 # --------------------------------------------------------------------------------------------

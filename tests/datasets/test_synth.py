@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from matplotlib.path import Path as PolygonPath
 from scipy.spatial import ConvexHull
 from scipy.stats import norm
+from textured import COLOR_A, COLOR_B, write_ply, write_texture
 
 from posekit.datasets.bop import BopDataset
 from posekit.datasets.objects import get_object
@@ -462,3 +463,29 @@ def test_scenarios_and_presets():
     assert get_scenario("tableware") is SCENARIOS["tableware"]
     intr = scaled_intrinsics(get_preset("kinect-v1").intrinsics, 320, 200)
     assert (intr.width, intr.height) == (320, 200) and intr.fx == pytest.approx(572.4114 / 2)
+
+
+# --------------------------------------------------------------------------------------------
+# textured user meshes
+# --------------------------------------------------------------------------------------------
+
+
+def test_a_textured_user_mesh_is_rendered_with_its_texture(tmp_path):
+    write_ply(tmp_path / "box.ply")
+    write_texture(tmp_path / "box.png")
+    synth = Synthesizer(
+        "retail-fallen", seed=1, noise=0, width=160, objects=1, occlusion=0.0, meshes=[tmp_path / "box.ply"]
+    )
+    model = synth.models[max(synth.models)]
+    assert model.texture is not None and model.name == "box"
+    result = synth.render(0, 0)
+    (gt,) = [g for g in result.frame.gt if g.obj_id == model.obj_id]
+    assert gt.mask_visib.sum() > 100
+    albedo = np.rint(result.albedo[gt.mask_visib] * 255)
+    # the label's two colours, each on a good part of the box (a vertex-colour box would be one blend)
+    for colour in (COLOR_A, COLOR_B):
+        assert np.all(albedo == colour, axis=1).mean() > 0.2
+    # and written as a textured BOP model
+    root = generate("retail-fallen", tmp_path / "bop", frames=1, seed=1, width=96, meshes=[tmp_path / "box.ply"])
+    written = BopDataset(root).models()[model.obj_id]
+    np.testing.assert_array_equal(written.texture, model.texture)

@@ -13,6 +13,7 @@ from posekit.datasets.models.info import MODELS_INFO, compute_models_info, write
 from posekit.datasets.models.loading import (
     MESH_SUFFIXES,
     PLAUSIBLE_DIAMETER_M,
+    TextureWarning,
     Units,
     UnitsWarning,
     load_mesh,
@@ -26,6 +27,7 @@ __all__ = [
     "MODELS_INFO",
     "PLAUSIBLE_DIAMETER_M",
     "MeshWarning",
+    "TextureWarning",
     "Units",
     "UnitsWarning",
     "compute_models_info",

@@ -254,7 +254,9 @@ def write_models(models: Mapping[int, ObjectModel], out_dir: str | os.PathLike[s
     """Write a BOP models folder: ``obj_%06d.ply`` in millimetres and ``models_info.json``.
 
     The PLY files are binary (float32 coordinates, with normals and colours when the model has
-    them); the same models always give the same bytes.
+    them); the same models always give the same bytes. A textured model is written as BOP's
+    textured models are: per-vertex ``texture_u`` and ``texture_v`` (float32) and a header line
+    ``comment TextureFile obj_%06d.png`` naming the PNG written next to it.
 
     Returns:
         The path of the written ``models_info.json``.
@@ -275,12 +277,35 @@ def write_models(models: Mapping[int, ObjectModel], out_dir: str | os.PathLike[s
             vertex_colors=model.vertex_colors,
             process=False,
         )
+        stem = f"obj_{model.obj_id:06d}"
+        if model.uv is not None and model.texture is not None:
+            mesh.vertex_attributes["texture_u"] = model.uv[:, 0].astype(np.float32)
+            mesh.vertex_attributes["texture_v"] = model.uv[:, 1].astype(np.float32)
         data = export_ply(mesh, encoding="binary", vertex_normal=model.vertex_normals is not None)
-        (out / f"obj_{model.obj_id:06d}.ply").write_bytes(data)
+        if model.texture is not None:
+            data = _with_texture_file(data, f"{stem}.png")
+            (out / f"{stem}.png").write_bytes(_png_bytes(model.texture))
+        (out / f"{stem}.ply").write_bytes(data)
         info[str(model.obj_id)] = compute_models_info(model, relative_to=out)
     info_path = out / MODELS_INFO
     info_path.write_text(format_bop_json(info), encoding="utf-8")
     return info_path
+
+
+def _with_texture_file(ply: bytes, image_name: str) -> bytes:
+    """A PLY file's bytes with ``comment TextureFile image_name`` after its ``format`` line."""
+    lines = ply.split(b"\n", 2)  # "ply", "format ...", the rest of the header and the data
+    return b"\n".join([lines[0], lines[1], f"comment TextureFile {image_name}".encode(), lines[2]])
+
+
+def _png_bytes(rgb: np.ndarray) -> bytes:
+    """(h, w, 3) uint8 RGB encoded as PNG, the same bytes for the same image."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise InputError(f"cannot encode a texture of shape {rgb.shape} as PNG")
+    return buf.tobytes()
 
 
 def read_grasp_file(path: str | os.PathLike[str]) -> dict[int, list[dict[str, Any]]]:

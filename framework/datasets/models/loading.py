@@ -6,11 +6,13 @@ import os
 import re
 import warnings
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
+from posekit.datasets.albedo import texture_rgb
 from posekit.datasets.models.bop_json import _read_json, _sort_key
 from posekit.datasets.models.info import MODELS_INFO, _apply_info
 from posekit.errors import DatasetError, InputError
@@ -65,13 +67,73 @@ def _resolve_units(label: str, diameter_raw: float, units: Units) -> str:
     return units
 
 
-def _mesh_parts(path: Path) -> list[tuple[np.ndarray, trimesh.Trimesh]]:
-    """Every triangle mesh of a file with its (4, 4) scene transform; trimesh parses the file."""
+class TextureWarning(UserWarning):
+    """A mesh's texture could not be kept: its image is missing, or its parts have several images."""
+
+
+@dataclass(frozen=True, eq=False)
+class _Part:
+    """One triangle mesh of a file, moved into the file's frame (file units).
+
+    Attributes:
+        vertices: (n, 3); faces: (m, 3) indices into them.
+        normals: (n, 3) unit normals the file gives, or None.
+        colors: (n, 3) uint8 vertex colours (a textured part's: its texture at the vertices), or None.
+        uv: (n, 2) texture coordinates and texture (h, w, 3) uint8, or both None.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray | None
+    colors: np.ndarray | None
+    uv: np.ndarray | None
+    texture: np.ndarray | None
+
+
+def _ply_texture_file(path: Path) -> str | None:
+    """The image named by a PLY header's ``comment TextureFile NAME`` line (as BOP's textured models have), or None."""
+    with path.open("rb") as fh:
+        for raw in fh:
+            line = raw.decode("utf-8", "replace").strip()
+            if line == "end_header":
+                return None
+            if line.lower().startswith("comment texturefile"):
+                return line[len("comment texturefile") :].strip() or None
+    return None
+
+
+def _asset_resolver(path: Path) -> Any:
+    """A trimesh file resolver for ``path``'s folder that lists the assets it could not find in ``.missing``."""
+
+    class _Resolver(trimesh.resolvers.FilePathResolver):
+        def get(self, name: str) -> bytes:
+            try:
+                return super().get(name)
+            except (OSError, ValueError):  # not found, or outside the mesh's folder
+                missing.append(name.strip())
+                raise
+
+    missing: list[str] = []
+    resolver = _Resolver(str(path))
+    resolver.missing = missing
+    return resolver
+
+
+def _mesh_parts(path: Path) -> tuple[list[tuple[np.ndarray, trimesh.Trimesh]], list[str]]:
+    """Every triangle mesh of a file with its (4, 4) scene transform, and the texture or material
+    files it names that are missing; trimesh parses the file."""
     suffix = path.suffix.lower()
+    resolver = _asset_resolver(path)
+    kwargs: dict[str, Any] = {}
+    if suffix == ".ply":
+        image = _ply_texture_file(path)
+        if image is not None and not (path.parent / image).is_file():
+            resolver.missing.append(image)
+            kwargs["skip_materials"] = True  # else trimesh logs the failed read with a traceback
     try:
         # STL stores three vertices per triangle: merge them; elsewhere keep the file's order
         # (process=False), which also keeps per-vertex normals and colours aligned.
-        scene = trimesh.load_scene(str(path), process=suffix == ".stl")
+        scene = trimesh.load_scene(str(path), process=suffix == ".stl", resolver=resolver, **kwargs)
     except Exception as err:  # trimesh raises many types for a broken file
         raise InputError(f"{path.name}: cannot read mesh ({type(err).__name__}: {err})") from err
     parts = []
@@ -82,25 +144,38 @@ def _mesh_parts(path: Path) -> list[tuple[np.ndarray, trimesh.Trimesh]]:
             parts.append((np.asarray(world_from_geom, dtype=np.float64), geom))
     if not parts:
         raise InputError(f"{path.name}: empty mesh (no triangles) in {path}")
-    return parts
+    return parts, list(dict.fromkeys(resolver.missing))
 
 
-def _part_arrays(
-    world_from_geom: np.ndarray, geom: trimesh.Trimesh
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+def _texture_of(visual: Any, n_vertices: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """uv (n, 2) float64 and the RGB texture (h, w, 3) uint8 of trimesh ``TextureVisuals``, or (None, None).
+
+    Only an image decoded from a file counts: trimesh puts a blank stand-in (``format`` None) in a
+    material whose image is missing or was never named.
+    """
+    material = getattr(visual, "material", None)
+    image = getattr(material, "image", None)
+    if image is None:
+        image = getattr(material, "baseColorTexture", None)  # a PBR material (glTF)
+    uv = getattr(visual, "uv", None)
+    if image is None or getattr(image, "format", None) is None or np.shape(uv) != (n_vertices, 2):
+        return None, None
+    return np.asarray(uv, dtype=np.float64), np.asarray(image.convert("RGB"), dtype=np.uint8)
+
+
+def _part_arrays(world_from_geom: np.ndarray, geom: trimesh.Trimesh) -> _Part:
     verts = np.asarray(geom.vertices, dtype=np.float64)
     faces = np.asarray(geom.faces, dtype=np.int64)
     normals = None
     if "vertex_normals" in geom._cache:  # only normals the file provided; never computed ones
         normals = np.asarray(geom._cache["vertex_normals"], dtype=np.float64)
-    colors = None
+    colors = uv = texture = None
     visual: Any = geom.visual
     kind = None if visual is None else visual.kind
     if kind == "texture":
-        try:
-            colors = np.asarray(visual.to_color().vertex_colors)[:, :3]
-        except Exception:  # a missing texture image: no colours rather than a failure
-            colors = None
+        uv, texture = _texture_of(visual, len(verts))
+        if texture is not None:  # for consumers of per-vertex colours
+            colors = np.rint(texture_rgb(texture, uv) * 255.0).astype(np.uint8)
     elif kind == "vertex":
         colors = np.asarray(visual.vertex_colors)[:, :3]
     if not np.allclose(world_from_geom, np.eye(4)):
@@ -113,7 +188,34 @@ def _part_arrays(
         normals = np.divide(normals, norm, out=np.zeros_like(normals), where=norm > 0)
     if colors is not None and len(colors) != len(verts):
         colors = None
-    return verts, faces, normals, None if colors is None else colors.astype(np.uint8)
+    return _Part(verts, faces, normals, None if colors is None else colors.astype(np.uint8), uv, texture)
+
+
+def _merged_texture(parts: list[_Part], label: str) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """uv (N, 2) and texture of the whole mesh: its parts' when they all share one image, else (None, None)."""
+    textured = [p for p in parts if p.texture is not None]
+    if not textured:
+        return None, None
+    first = textured[0].texture
+    assert first is not None
+    if len(textured) == len(parts) and all(np.array_equal(p.texture, first) for p in textured[1:]):
+        return np.concatenate([p.uv for p in parts if p.uv is not None]), first
+    warnings.warn(
+        f"{label}: {len(textured)} of {len(parts)} parts are textured, not all with one image; a posekit model "
+        "holds one texture, so the textures are kept as vertex colours only",
+        TextureWarning,
+        stacklevel=3,
+    )
+    return None, None
+
+
+def _warn_missing(label: str, missing: list[str]) -> None:
+    if missing:
+        warnings.warn(
+            f"{label}: {', '.join(missing)} not found in the mesh's folder; loading the mesh without it",
+            TextureWarning,
+            stacklevel=3,
+        )
 
 
 def load_mesh(
@@ -134,23 +236,31 @@ def load_mesh(
 
     Returns:
         The model with vertices (N, 3) in metres, faces (M, 3), and the file's per-vertex
-        normals (N, 3) and colours (N, 3) uint8 when it has them.
+        normals (N, 3) and colours (N, 3) uint8 when it has them. A textured mesh (PLY with
+        ``texture_u``/``texture_v`` or ``s``/``t`` and ``comment TextureFile``, OBJ with an MTL
+        ``map_Kd``) keeps its uv (N, 2) and texture (h, w, 3) uint8, and its vertex colours are
+        the texture at the vertices.
 
     Raises:
         InputError: missing, unreadable, empty or degenerate mesh (the message names the file).
 
     Warns:
         UnitsWarning: the size is implausible for ``units``, naming both readings.
+        TextureWarning: a texture image (or MTL file) is missing, naming it: the model is loaded
+            untextured; or the parts have several images: only their vertex colours are kept.
     """
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path.name}: mesh file not found: {path}")
-    parts = [_part_arrays(*p) for p in _mesh_parts(path)]
-    offsets = np.cumsum([0] + [len(p[0]) for p in parts[:-1]])
-    verts = np.concatenate([p[0] for p in parts])
-    faces = np.concatenate([p[1] + off for p, off in zip(parts, offsets, strict=True)])
-    normals = np.concatenate([p[2] for p in parts]) if all(p[2] is not None for p in parts) else None
-    colors = np.concatenate([p[3] for p in parts]) if all(p[3] is not None for p in parts) else None
+    geoms, missing = _mesh_parts(path)
+    parts = [_part_arrays(*g) for g in geoms]
+    _warn_missing(path.name, missing)
+    offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
+    verts = np.concatenate([p.vertices for p in parts])
+    faces = np.concatenate([p.faces + off for p, off in zip(parts, offsets, strict=True)])
+    normals = np.concatenate([p.normals for p in parts]) if all(p.normals is not None for p in parts) else None
+    colors = np.concatenate([p.colors for p in parts]) if all(p.colors is not None for p in parts) else None
+    uv, texture = _merged_texture(parts, path.name)
     if not np.all(np.isfinite(verts)):
         raise InputError(f"{path.name}: the mesh has non-finite vertex coordinates")
     diameter_raw = mesh_diameter(verts)
@@ -166,6 +276,8 @@ def load_mesh(
             diameter=diameter_raw * scale,
             vertex_normals=normals,
             vertex_colors=colors,
+            uv=uv,  # texture coordinates have no length unit: the scale leaves them alone
+            texture=texture,
         )
     except InputError as err:
         raise InputError(f"{path.name}: {err}") from err
