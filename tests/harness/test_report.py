@@ -9,17 +9,22 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
+from textured import COLOR_A, COLOR_B, textured_box
 
+from posekit.datasets.albedo import render_albedo
 from posekit.datasets.bop import BopDataset, BopWriter
 from posekit.datasets.models import write_models
-from posekit.geometry.se3 import axis_angle_to_matrix
+from posekit.geometry.render import render_instance_masks
+from posekit.geometry.se3 import axis_angle_to_matrix, from_euler_xyz_deg, make_transform
 from posekit.harness.evaluate import evaluate_pipeline, load_eval_images
 from posekit.harness.report import draw_overlay, pareto_front, write_reports
+from posekit.harness.report.overlays import Panel, overlay_figure
 from posekit.metrics.recall import EvalResult
 from posekit.testing import default_scene
-from posekit.types import FrameId
+from posekit.types import CameraIntrinsics, Frame, FrameId, ObjectModel
 
 VSD_REASON = "VSD switched off for this test pipeline"
 
@@ -448,3 +453,30 @@ def test_markdown_escapes_raw_html_from_plugin_errors(tiny: tuple[BopDataset, di
     assert "<script" not in md.lower() and "<img src=x" not in md
     assert "&lt;script&gt;alert(1)&lt;/script&gt;" in md and "a\\|b" in md
     assert "<script" not in (tmp_path / "report.html").read_text(encoding="utf-8").lower()
+
+
+def test_overlay_blends_the_estimated_models_colours_inside_its_silhouette_only() -> None:
+    intr = CameraIntrinsics(fx=300.0, fy=300.0, cx=79.5, cy=59.5, width=160, height=120)
+    model = textured_box()
+    cam_from_obj = make_transform(from_euler_xyz_deg([20.0, -30.0, 15.0]), [0.0, 0.0, 0.5])
+    frame = Frame(rgb=np.full((120, 160, 3), 128, np.uint8), depth=None, intrinsics=intr)
+    poses = [{"obj_id": 1, "cam_from_obj": cam_from_obj.tolist()}]
+    coloured = draw_overlay(frame, {1: model}, poses=poses).image
+    plain = draw_overlay(frame, {1: model}, poses=poses, model_colors=False).image
+    silhouette = render_instance_masks(intr, [(model, cam_from_obj)])[0]
+    differ = np.any(coloured != plain, axis=2)
+    assert silhouette.sum() > 500 and not differ[~silhouette].any()  # the contours are the same drawing
+    assert differ[silhouette].mean() > 0.7
+    # away from the contour: 60 % the model's own colours (both label colours), 40 % the image
+    inner = cv2.erode(silhouette.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    albedo, _ = render_albedo(model, cam_from_obj, intr)
+    expected = 0.4 * 128 + 0.6 * 255 * albedo[inner]
+    np.testing.assert_allclose(coloured[inner], expected, atol=1.0)
+    blended = {tuple(c) for c in coloured[inner]}
+    for colour in (COLOR_A, COLOR_B):
+        assert tuple(np.rint(0.4 * 128 + 0.6 * np.array(colour)).astype(np.uint8)) in blended
+    # a model without colours of its own keeps its contour only
+    bare = ObjectModel.from_arrays(1, model.vertices, model.faces)
+    assert np.array_equal(draw_overlay(frame, {1: bare}, poses=poses).image, plain)
+    legend = overlay_figure([Panel("estimate", coloured)], title="frame", model_colors=True).legends[0]
+    assert [t.get_text() for t in legend.get_texts()][-1] == "model colours at the estimate"

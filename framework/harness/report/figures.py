@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from posekit.datasets.albedo import has_colors
 from posekit.harness.evaluate import InstanceOutcome
 from posekit.harness.report.common import _is_number, _one_line, figure_jpeg, figure_png, object_label
 from posekit.harness.report.overlays import Panel, _union, crop_box, draw_overlay, overlay_figure
@@ -265,13 +266,16 @@ def _overlay_images(ctx: ReportContext, max_overlays: int) -> list[ReportImage]:
     n_sample = math.ceil(max_overlays / 2)
     n_worst = max_overlays - n_sample if max_overlays > 1 else 0
     by_frame = {name: _records_by_frame(ctx.records.get(name, [])) for name in ctx.pipelines}
+    colored = any(has_colors(m) for m in ctx.models.values())  # draw_overlay blends their colours in
     out = []
     for key in _sample_keys(ctx, n_sample):
         fid = FrameId(*key)
 
         def build(key: tuple[int, int] = key, fid: FrameId = fid) -> Any:
             panels = [_panel(ctx, key, by_frame[name].get(key), name) for name in ctx.pipelines]
-            return overlay_figure(_cropped(panels, shared=True), title=f"Frame {fid}: estimates of each pipeline")
+            return overlay_figure(
+                _cropped(panels, shared=True), title=f"Frame {fid}: estimates of each pipeline", model_colors=colored
+            )
 
         png = _safe_figure(ctx, f"overlay of frame {fid}", build, photo=True)
         if png:
@@ -305,7 +309,9 @@ def _overlay_images(ctx: ReportContext, max_overlays: int) -> list[ReportImage]:
                 _panel(ctx, key, by_frame[name].get(key), f"frame {FrameId(*key)}", _error_caption(e, ctx.names))
                 for key, e in chosen
             ]
-            return overlay_figure(_cropped(panels, shared=False), title=f"{name}: worst estimates (largest MSSD)")
+            return overlay_figure(
+                _cropped(panels, shared=False), title=f"{name}: worst estimates (largest MSSD)", model_colors=colored
+            )
 
         png = _safe_figure(ctx, f"worst estimates of {name}", build, photo=True)
         if png:

@@ -1,4 +1,5 @@
-"""Overlays: estimated and GT contours and the chosen grasps drawn on a frame, and panel grids of them.
+"""Overlays: estimated and GT contours, the estimated models' colours and the chosen grasps drawn on a
+frame, and panel grids of them.
 
 Silhouettes come from posekit's renderer (:mod:`posekit.geometry.render`); drawing uses OpenCV.
 """
@@ -20,6 +21,8 @@ from posekit.types import CameraIntrinsics, Frame, ObjectModel
 GT_COLOR = (86, 180, 233)  # sky blue
 EST_COLOR = (240, 228, 66)  # yellow
 GRASP_COLOR = (204, 121, 167)  # reddish purple
+#: Opacity of an estimated model's own colours over the image (:func:`draw_overlay`).
+MODEL_COLOR_ALPHA = 0.6
 
 
 def depth_visualisation(depth: np.ndarray) -> np.ndarray:
@@ -255,14 +258,10 @@ def _draw_gt_contours(
     return boxes
 
 
-def _draw_estimates(
-    image: np.ndarray,
-    poses: Sequence[Mapping[str, Any]],
-    models: Mapping[int, ObjectModel],
-    intr: CameraIntrinsics,
-    thickness: int,
-) -> tuple[list[Box | None], list[str]]:
-    """Draw the estimated contours; returns the box of each silhouette and what could not be drawn."""
+def _estimate_instances(
+    poses: Sequence[Mapping[str, Any]], models: Mapping[int, ObjectModel]
+) -> tuple[list[tuple[ObjectModel, np.ndarray]], list[str]]:
+    """(model, cam_from_obj (4, 4)) of each readable estimate, and what could not be read."""
     notes: list[str] = []
     est_inst = []
     for pose in poses:
@@ -274,8 +273,49 @@ def _draw_estimates(
             est_inst.append((models[obj_id], np.asarray(pose["cam_from_obj"], dtype=float).reshape(4, 4)))
         except (KeyError, TypeError, ValueError):
             notes.append(f"unreadable pose of obj_id {obj_id}")
+    return est_inst, notes
+
+
+def _estimate_renders(
+    intr: CameraIntrinsics, instances: Sequence[tuple[ObjectModel, np.ndarray]], model_colors: bool
+) -> list[tuple[np.ndarray | None, np.ndarray | None]]:
+    """Silhouette (H, W) bool of each estimate and, with ``model_colors`` for a model that has colours,
+    its rendered albedo (H, W, 3) float32 (else None); the silhouette is None when it cannot be rendered."""
+    from posekit.datasets.albedo import has_colors, render_albedo
+
+    out: list[tuple[np.ndarray | None, np.ndarray | None]] = []
+    for model, pose in instances:
+        if not (model_colors and has_colors(model)):
+            out.append((_silhouettes(intr, [(model, pose)])[0], None))
+            continue
+        try:
+            rgb, mask = render_albedo(model, pose, intr)
+        except Exception:  # a pose that is not rigid, a broken mesh
+            out.append((None, None))
+            continue
+        out.append((mask, rgb))
+    return out
+
+
+def _blend_model_colors(image: np.ndarray, renders: Sequence[tuple[np.ndarray | None, np.ndarray | None]]) -> None:
+    """Blend each estimate's albedo over ``image`` (H, W, 3) uint8 inside its silhouette, in place."""
+    for mask, rgb in renders:
+        if mask is None or rgb is None or not mask.any():
+            continue
+        under = image[mask].astype(np.float32)
+        over = rgb[mask] * np.float32(255.0)
+        image[mask] = np.clip((1.0 - MODEL_COLOR_ALPHA) * under + MODEL_COLOR_ALPHA * over + 0.5, 0, 255).astype(
+            np.uint8
+        )
+
+
+def _draw_estimates(
+    image: np.ndarray, masks: Sequence[np.ndarray | None], thickness: int
+) -> tuple[list[Box | None], list[str]]:
+    """Draw the estimated contours; returns the box of each silhouette and what could not be drawn."""
+    notes: list[str] = []
     boxes: list[Box | None] = []
-    for mask in _silhouettes(intr, est_inst):
+    for mask in masks:
         if mask is None:
             notes.append("an estimated pose could not be rendered (not a rigid transform?)")
             continue
@@ -323,12 +363,16 @@ def draw_overlay(
     draw_gt: bool = True,
     scale: int = 1,
     other_grasps: str = "faint",
+    model_colors: bool = True,
 ) -> Overlay:
     """The frame's image with GT contours, estimated contours and grasps drawn on it.
 
     Silhouettes are rendered with posekit's renderer at each pose and their outer contours drawn
     (GT in :data:`GT_COLOR`, thicker and underneath; estimates in :data:`EST_COLOR`), each with a
-    black outline so that they stay visible on any background.
+    black outline so that they stay visible on any background. Inside each estimated silhouette
+    the model's own colours at that pose (its texture or vertex colours, unlit:
+    :func:`~posekit.datasets.albedo.render_albedo`) are blended over the image, so that a turned
+    label or a flipped colour pattern shows where the contour alone looks right.
 
     Args:
         frame: the frame (its ``gt`` gives the GT contours); without rgb the depth is shown.
@@ -342,13 +386,19 @@ def draw_overlay(
             ``"none"``.
         scale: integer enlargement of the image before drawing (so that lines stay thin on small
             images); the result is (scale·H, scale·W, 3).
+        model_colors: blend the estimated models' colours (:data:`MODEL_COLOR_ALPHA`) inside their
+            silhouettes; models without colours of their own get their contour only.
     """
     if other_grasps not in ("faint", "none"):
         raise ValueError(f"other_grasps must be 'faint' or 'none', not {other_grasps!r}")
     image, intr, notes = _canvas(frame, scale)
     thickness = max(1, round(max(intr.width, intr.height) / 400))
+    instances, parse_notes = _estimate_instances(poses, models)
+    renders = _estimate_renders(intr, instances, model_colors)
+    _blend_model_colors(image, renders)  # underneath every contour
     boxes = _draw_gt_contours(image, frame, models, intr, thickness) if draw_gt and frame.gt else []
-    est_boxes, est_notes = _draw_estimates(image, poses, models, intr, thickness)
+    est_boxes, est_notes = _draw_estimates(image, [mask for mask, _ in renders], thickness)
+    est_notes = parse_notes + est_notes
     grasps = list(grasps)
     chosen = chosen_grasps(grasps, poses)
     grasp_boxes = _draw_grasps(image, grasps, chosen, intr, thickness, faint_others=other_grasps == "faint")
@@ -394,9 +444,11 @@ class Panel:
     caption: str = ""
 
 
-def overlay_figure(panels: Sequence[Panel], *, title: str, ncols: int = 3) -> Any:
-    """A grid of overlay panels with a shared legend (GT, estimate, grasp)."""
+def overlay_figure(panels: Sequence[Panel], *, title: str, ncols: int = 3, model_colors: bool = False) -> Any:
+    """A grid of overlay panels with a shared legend (GT, estimate, grasp; and the estimated models'
+    colours when ``model_colors``: the panels were drawn with them)."""
     from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     ncols = max(1, min(ncols, len(panels)))
     nrows = max(1, math.ceil(len(panels) / ncols))
@@ -433,9 +485,13 @@ def overlay_figure(panels: Sequence[Panel], *, title: str, ncols: int = 3) -> An
         Line2D([], [], color=np.array(EST_COLOR) / 255, linewidth=3, label="estimated contour"),
         Line2D([], [], color=np.array(GRASP_COLOR) / 255, linewidth=2.5, label="chosen grasp (others faint)"),
     ]
+    if model_colors:
+        handles.append(
+            Patch(facecolor="0.6", edgecolor=np.array(EST_COLOR) / 255, label="model colours at the estimate")
+        )
     for h in handles:
         h.set_path_effects([])
-    fig.legend(handles=handles, loc="outside lower center", ncols=3, fontsize=9, facecolor="0.85")
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=9, facecolor="0.85")
     fig.suptitle(_plain(title), fontsize=11, fontweight="bold")
     fig.get_layout_engine().set(h_pad=0.1)
     return fig
