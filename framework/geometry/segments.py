@@ -392,13 +392,14 @@ def _smoothed_block_normals(
     return sub, sub_ok, normals_from_point_map(smooth_pts, max_depth_jump=0.03)
 
 
-def _steps(height: np.ndarray, ok: np.ndarray, max_step_m: float) -> np.ndarray:
-    """(h, w) bool: cells whose height differs from a valid 4-neighbour's by more than ``max_step_m``."""
+def _steps(height: np.ndarray, ok: np.ndarray, max_step_m: np.ndarray) -> np.ndarray:
+    """(h, w) bool: cells whose height differs from a valid 4-neighbour's by more than ``max_step_m`` (h, w)."""
     out = np.zeros(height.shape, dtype=bool)
     for dy, dx in ((0, 1), (1, 0)):
         a, b = height[: height.shape[0] - dy, : height.shape[1] - dx], height[dy:, dx:]
         both = ok[: ok.shape[0] - dy, : ok.shape[1] - dx] & ok[dy:, dx:]
-        step = both & (np.abs(a - b) > max_step_m)
+        limit = np.minimum(max_step_m[: height.shape[0] - dy, : height.shape[1] - dx], max_step_m[dy:, dx:])
+        step = both & (np.abs(a - b) > limit)
         out[: height.shape[0] - dy, : height.shape[1] - dx] |= step
         out[dy:, dx:] |= step
     return out
@@ -427,8 +428,9 @@ def curved_support_pixels(
     normal is within ``max_tilt_deg`` of the plane's and it lies at most ``below_m`` below the plane
     and ``above_m`` above it (RANSAC's plane runs through a sagging cloth, below its middle; a
     standing object's top face is higher), and no neighbour's height differs from its own by more
-    than ``max_step_m`` (a tool lying flat is 1–3 cm proud of the cloth, whose height changes by
-    under a millimetre from cell to cell). 4-connected candidates form
+    than ``max_step_m`` × max(1, z²) (z in m: structured-light noise and depth steps grow with z²;
+    a tool lying flat is 1–3 cm proud of the cloth, whose height changes by under a millimetre from
+    cell to cell). 4-connected candidates form
     regions; a region whose cells are at least ``min_seed_fraction`` plane inliers (``on_plane``)
     is support. Cut cells (a depth jump zeroes their normal) and upright faces stop the growth, so
     a box lying on the cloth stays apart. A pixel of a support cell (or a cell next to one) is
@@ -445,6 +447,7 @@ def curved_support_pixels(
     sub, sub_ok, normals = _smoothed_block_normals(points, valid, b, _CURVE_SMOOTH)
     seeds, _ = block_mean_point_map(np.broadcast_to(on_plane[..., None], (h, w, 3)).astype(np.float64), valid, b)
     cos_tilt = math.cos(math.radians(max_tilt_deg))
+    step_m = max_step_m * np.maximum(sub[..., 2], 1.0) ** 2  # depth noise and steps grow with z²
     removed_cells = np.zeros(sub_ok.shape, dtype=bool)
     like_cells = np.zeros(sub_ok.shape, dtype=bool)
     cell_height = np.zeros(sub_ok.shape)
@@ -453,7 +456,7 @@ def curved_support_pixels(
         n, d = support.plane[:3], float(support.plane[3])
         height = sub @ n + d
         cand = sub_ok & (normals @ n > cos_tilt) & (height > -below_m) & (height < above_m)
-        cand &= ~_steps(height, sub_ok, max_step_m)  # a flat object's rim
+        cand &= ~_steps(height, sub_ok, step_m)  # a flat object's rim
         like_cells |= cand
         count, labels = cv2.connectedComponents(cand.astype(np.uint8), connectivity=4)
         cells = np.bincount(labels.ravel(), minlength=count)

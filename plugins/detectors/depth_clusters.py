@@ -49,7 +49,11 @@ _MERGED_COPLANAR = 0.2
 
 
 def size_cost(
-    extents: np.ndarray, model_sizes: np.ndarray, oversize_weight: float = 1.0, depth_weight: float = 0.0
+    extents: np.ndarray,
+    model_sizes: np.ndarray,
+    oversize_weight: float = 1.0,
+    depth_weight: float = 0.0,
+    slack_m: float = 0.0,
 ) -> float:
     """Relative misfit of a cluster's extents to a model's box sizes ``(3,)``.
 
@@ -57,13 +61,14 @@ def size_cost(
     largest are matched to the best pair of sizes, the third (if given) to the remaining size with
     ``depth_weight``: a single flat face seen alone falls short of it, two faces of one box cover it,
     and two objects side by side exceed it. A shortfall counts its relative size (occlusion hides part
-    of an object); an excess counts ``oversize_weight`` times its relative size (a cluster larger than
-    the object holds more than it).
+    of an object); an excess beyond ``slack_m`` (depth noise, a fringe of edge pixels) counts
+    ``oversize_weight`` times its relative size (a cluster larger than the object holds more than it).
     """
     s = np.sort(model_sizes)[::-1]
     triples = np.array([[s[0], s[1], s[2]], [s[0], s[2], s[1]], [s[1], s[2], s[0]]])[:, : len(extents)]
-    rel = (np.asarray(extents)[None, :] - triples) / np.maximum(triples, 1e-6)
-    rel = np.where(rel > 0, oversize_weight * rel, -rel)
+    diff = np.asarray(extents)[None, :] - triples
+    excess = np.maximum(diff - slack_m, 0.0)
+    rel = np.where(diff > 0, oversize_weight * excess, -diff) / np.maximum(triples, 1e-6)
     if len(extents) == 3:
         rel[:, 2] *= depth_weight
     return float(rel.sum(axis=1).min())
@@ -149,6 +154,9 @@ class DepthClusterDetector(Detector):
         size_tolerance: float = Field(0.6, gt=0, description="largest size misfit accepted (sum of 2 relative errors)")
         oversize_weight: float = Field(
             3.0, ge=0, description="weight of a cluster's excess over a model's size against a shortfall (occlusion)"
+        )
+        size_slack_m: float = Field(
+            0.005, ge=0, description="excess over a model's size that costs nothing (depth noise, edge pixels), m"
         )
         depth_weight: float = Field(
             0.3, ge=0, description="weight of the third extent's misfit (the depth the cluster spans) in the size cost"
@@ -244,7 +252,9 @@ class DepthClusterDetector(Detector):
         p = self.params
         extents = oriented_extents(pts, trim=_EXTENT_PERCENTILE)
         ids = sorted(models)
-        sizes = np.array([size_cost(extents, models[i].bbox_size, p.oversize_weight, p.depth_weight) for i in ids])
+        sizes = np.array(
+            [size_cost(extents, models[i].bbox_size, p.oversize_weight, p.depth_weight, p.size_slack_m) for i in ids]
+        )
         overlap = np.full(len(ids), np.nan)
         if p.use_color and counts.sum() > 0:
             for k, i in enumerate(ids):
