@@ -27,7 +27,7 @@ from collections import Counter
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _compare import ROOT, add_comparison_args, emit, source_env  # noqa: E402
+from _compare import ROOT, add_comparison_args, emit, source_env
 
 PLANES_ONLY = {
     "support_curve_m": 0.0,
@@ -119,9 +119,11 @@ def _generate(scenario: str, root: Path, scenes: int, frames: int, seed: int) ->
 
 def _row(name: str, r: dict) -> str:
     recall = r["found"] / max(r["total"], 1)
-    per_object = ", ".join(f"{k} {r['targets'][k] - r['missed'].get(k, 0)}/{v}" for k, v in sorted(r["targets"].items()))
+    targets = sorted(r["targets"].items())
+    per_object = ", ".join(f"{k} {v - r['missed'].get(k, 0)}/{v}" for k, v in targets)
     reasons = ", ".join(f"{k}: {v}" for k, v in sorted(r["reasons"].items(), key=lambda kv: -kv[1])) or "–"
-    return f"| {name} | {r['found']}/{r['total']} = **{recall:.3f}** | {r['false_positives']} | {per_object} | {reasons} |"
+    found = f"{r['found']}/{r['total']} = **{recall:.3f}**"
+    return f"| {name} | {found} | {r['false_positives']} | {per_object} | {reasons} |"
 
 
 def main() -> None:
@@ -149,7 +151,8 @@ def main() -> None:
             if args.source is not None:
                 results["before (--source)"] = _child(args.source, path, {})
             frames = next(iter(results.values()))["frames"]
-            lines += ["", f"## {name} ({frames} frames)", "", "| configuration | found | false positives | per object | dropped, by reason |", "|---|---|---|---|---|"]  # fmt: skip
+            head = "| configuration | found | false positives | per object | dropped, by reason |"
+            lines += ["", f"## {name} ({frames} frames)", "", head, "|---|---|---|---|---|"]
             lines += [_row(label, r) for label, r in results.items()]
     emit(lines, args.out)
 

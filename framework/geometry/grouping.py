@@ -35,8 +35,9 @@ _FRAGMENT_POINTS = 400
 #: Fragments smaller than this many pixels are absorbed by their neighbours.
 _MIN_FRAGMENT_PX = 25
 
-#: A group's cost: (points (k, 3), chromaticity counts (N_BINS,)) -> (cost, what it fits, whether it fits
-#: anything); lower is better. A group that fits nothing still has a cost: what leaving it unexplained costs.
+#: A group's cost: (points (k, 3), additive features (N_BINS + 2,): see :class:`Fragments`) -> (cost, what
+#: it fits, whether it fits anything); lower is better. A group that fits nothing still has a cost: what
+#: leaving it unexplained costs.
 FitCost = Callable[[np.ndarray, np.ndarray], tuple[float, object, bool]]
 
 
@@ -47,7 +48,9 @@ class Fragments:
         labels: (h, w) int32, 0 outside the region, 1..n the fragments.
         n: number of fragments.
         points: per fragment, (k, 3) a strided subset of its camera-frame points, m.
-        counts: (n + 1, bins²) chromaticity counts per label (row 0 unused).
+        counts: (n + 1, N_BINS + 2) additive features per label (row 0 unused): the chromaticity
+            counts (:func:`~posekit.features.chroma.region_chroma_histogram`), then the pixels
+            with a surface normal (:func:`normal_known`) and all pixels. They add when fragments merge.
         joinable: pairs (a < b) of touching fragments across whose boundary the surface is
             continuous in depth: only these may merge (a step means one object in front of another).
     """
@@ -118,9 +121,11 @@ def fragment_region(
     labels = remap[labels]
     n = len(ids)
     flat = labels[mask]
-    counts = np.zeros((n + 1, N_BINS))
+    counts = np.zeros((n + 1, N_BINS + 2))
     if rgb is not None:
-        counts = region_chroma_histogram(rgb[mask], flat, n + 1)
+        counts[:, :N_BINS] = region_chroma_histogram(rgb[mask], flat, n + 1)
+    counts[:, N_BINS] = np.bincount(labels[normal_known(points, mask)], minlength=n + 1)
+    counts[:, N_BINS + 1] = np.bincount(labels[mask], minlength=n + 1)
     pts = points[mask]
     order = np.argsort(flat, kind="stable")
     starts = np.searchsorted(flat[order], np.arange(1, n + 2))
@@ -246,3 +251,15 @@ def region_relief(points: np.ndarray, mask: np.ndarray, ring_px: int = 2) -> flo
     if normal @ -centre < 0:  # towards the camera at the origin
         normal = -normal
     return float(np.median((inner_pts - centre) @ normal))
+
+
+def normal_known(points: np.ndarray, valid: np.ndarray, cell_px: int = 3) -> np.ndarray:
+    """(h, w) bool: the ``valid`` pixels whose ``cell_px`` block has a surface normal (block means of
+    ``points`` (h, w, 3); none across a depth jump of 3 % or next to missing depth). A region of
+    flying pixels between two depths at an edge has few."""
+    h, w = valid.shape
+    sub, ok = block_mean_point_map(points, valid, cell_px)
+    has = ok & (np.abs(normals_from_point_map(sub, max_depth_jump=0.03)).sum(axis=-1) > 0)
+    rows = np.minimum(np.arange(h) // cell_px, has.shape[0] - 1)[:, None]
+    cols = np.minimum(np.arange(w) // cell_px, has.shape[1] - 1)[None, :]
+    return valid & has[rows, cols]

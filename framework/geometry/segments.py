@@ -419,8 +419,8 @@ def curved_support_pixels(
     max_step_m: float = 0.005,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(H, W) bool each: pixels of the supports' surfaces where they bend away from their planes,
-    and every support-like pixel (a candidate cell's, seeded or not: a sliver of cloth cut off at
-    the table's edge is one).
+    and every support-like pixel (facing like the support and near its plane, seeded or not, steps
+    or not: a sliver of noisy cloth cut off at the table's far edge is one).
 
     A cloth-covered or warped table is planar only in part: RANSAC's plane keeps the flat middle,
     and the sagging rest would join the objects on it. The surface is followed on 4-px cells
@@ -456,8 +456,8 @@ def curved_support_pixels(
         n, d = support.plane[:3], float(support.plane[3])
         height = sub @ n + d
         cand = sub_ok & (normals @ n > cos_tilt) & (height > -below_m) & (height < above_m)
-        cand &= ~_steps(height, sub_ok, step_m)  # a flat object's rim
-        like_cells |= cand
+        like_cells |= cand  # support-like, whether or not the growth reaches it
+        cand &= ~_steps(height, sub_ok, step_m)  # a flat object's rim stops the growth
         count, labels = cv2.connectedComponents(cand.astype(np.uint8), connectivity=4)
         cells = np.bincount(labels.ravel(), minlength=count)
         seeded = np.bincount(labels.ravel(), weights=seeds[..., 0].ravel(), minlength=count)

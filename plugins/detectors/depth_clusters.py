@@ -20,8 +20,9 @@ from pydantic import Field
 
 from posekit.datasets.models import solidity
 from posekit.features.chroma import N_BINS, histogram_overlap, model_chroma_histogram, region_chroma_histogram
+from posekit.features.views import model_views
 from posekit.geometry.camera import depth_to_point_map
-from posekit.geometry.grouping import fragment_region, region_relief, regroup_fragments
+from posekit.geometry.grouping import fragment_region, normal_known, region_relief, regroup_fragments
 from posekit.geometry.planes import oriented_extents
 from posekit.geometry.segments import (
     Segments,
@@ -31,15 +32,14 @@ from posekit.geometry.segments import (
     support_free_segments,
 )
 from posekit.stages import Detector, Models, StageParams
-from posekit.types import Detection, Frame
+from posekit.types import Detection, Frame, ObjectModel
 
 __all__ = ["DepthClusterDetector", "size_cost"]
 
-import os
-
-_ALWAYS = bool(os.environ.get("ALWAYS"))
 #: Extents run between these percentiles of the points (a few flying pixels at an edge do not stretch them).
 _EXTENT_PERCENTILE = 1.0
+#: Smallest view extent a misfit is relative to, m (a flat view has no depth; a thin tool's is millimetres).
+_MIN_VIEW_EXTENT_M = 0.02
 #: Models at least this solid (volume / hull volume) show no cavity; a region that does is not one of them.
 _SOLID = 0.8
 #: A region is a cavity when it lies this far behind its outline: m, and as a share of its smaller extent.
@@ -151,7 +151,7 @@ class DepthClusterDetector(Detector):
             150, ge=1, le=10_000_000, description="smallest cluster, px at 640×480 (scaled with the resolution)"
         )
         max_depth_m: float = Field(3.0, gt=0, description="depth beyond this is ignored, m")
-        size_tolerance: float = Field(0.6, gt=0, description="largest size misfit accepted (sum of 2 relative errors)")
+        size_tolerance: float = Field(0.5, gt=0, description="largest size misfit accepted (sum of relative errors)")
         oversize_weight: float = Field(
             3.0, ge=0, description="weight of a cluster's excess over a model's size against a shortfall (occlusion)"
         )
@@ -161,15 +161,24 @@ class DepthClusterDetector(Detector):
         depth_weight: float = Field(
             0.3, ge=0, description="weight of the third extent's misfit (the depth the cluster spans) in the size cost"
         )
+        min_known_fraction: float = Field(
+            0.85,
+            ge=0,
+            le=1,
+            description="clusters with fewer pixels of usable surface normal are flying pixels at a depth edge",
+        )
+        use_views: bool = Field(
+            True, description="match clusters to rendered views of each model (extents and colours), not its box"
+        )
         same_size_margin: float = Field(0.05, ge=0, description="models within this misfit of the best tie on size")
         use_color: bool = Field(
             True, description="weigh colour in (chromaticity histograms) when models have vertex colours"
         )
         min_color_overlap: float = Field(
-            0.25, ge=0, le=1, description="clusters sharing less of their colours with a model are not it (histogram ∩)"
+            0.4, ge=0, le=1, description="clusters sharing less of their colours with a model are not it (histogram ∩)"
         )
         color_weight: float = Field(
-            0.5,
+            2.0,
             ge=0,
             description="cost of an unshared colour share, against the size misfit (sum of 2 relative errors)",
         )
@@ -179,8 +188,11 @@ class DepthClusterDetector(Detector):
         color_edge: float = Field(
             0.06, gt=0, description="Lab colour change per px that cuts a rejected cluster (ΔE/100)"
         )
+        resplit_above: float = Field(
+            0.35, ge=0, description="a cluster fitted at a higher cost is also split, and the better explanation kept"
+        )
         group_cost: float = Field(
-            0.4,
+            5.0,
             ge=0,
             description="cost of one more object when regrouping, in size misfit × the smallest cluster's area",
         )
@@ -195,6 +207,14 @@ class DepthClusterDetector(Detector):
         )
 
     requires = frozenset({"depth", "mesh"})
+
+    def warm_up(self, models: Models) -> None:
+        """Render every model's views and colour histograms now (~0.2–1.5 s a model), not on the first frame."""
+        for model in models.values():
+            if self.params.use_color:
+                model_chroma_histogram(model)
+            if self.params.use_views:
+                model_views(model)
 
     def detect(self, *, frame: Frame, models: Models) -> list[Detection]:
         p = self.params
@@ -223,16 +243,23 @@ class DepthClusterDetector(Detector):
         box = (slice(y, y + h), slice(x, x + w))  # the cluster's work stays inside its box
         local = segments.labels[box] == label
         rgb = None if frame.rgb is None else frame.rgb[box]
-        counts = region_chroma_histogram(rgb[local])[0] if rgb is not None else np.zeros(N_BINS)
-        fit = self._fit(points[box][local], counts, models)
+        features = np.zeros(N_BINS + 2)
+        if rgb is not None:
+            features[:N_BINS] = region_chroma_histogram(rgb[local])[0]
+        features[N_BINS:] = normal_known(points[box], local).sum(), local.sum()
+        fit = self._fit(points[box][local], features, models)
         if fit.obj_id is not None:
             fit = self._solid_check(fit, points[box], local, models)
-        if fit.obj_id is not None:
-            return [self._detection(fit, segments.mask(label), segments.box_xyxy(label))]
+        whole = [self._detection(fit, segments.mask(label), segments.box_xyxy(label))] if fit.obj_id else []
+        if whole and (fit.cost <= p.resplit_above or not p.split_regions):
+            return whole
         if p.split_regions and local.sum() >= 2 * min_area:
-            found = self._split(points[box], rgb, local, (x, y), models, min_area, frame.shape)
-            if found:
+            found, split_cost = self._split(points[box], rgb, local, (x, y), models, min_area, frame.shape)
+            # an imperfect fit of the whole keeps it unless its pieces, each a model, explain it better
+            if found and (not whole or split_cost < fit.cost * local.sum()):
                 return found
+        if whole:
+            return whole
         merged = segments.coplanar[label] >= _MERGED_COPLANAR
         self.diagnose(
             "merged with the support" if merged else fit.reason, **_region_details(segments, label), **fit.details()
@@ -247,20 +274,16 @@ class DepthClusterDetector(Detector):
         for label in dropped[dropped > 0]:
             self.diagnose("merged with the support", **_region_details(segments, int(label)))
 
-    def _fit(self, pts: np.ndarray, counts: np.ndarray, models: Models) -> _Fit:
-        """The best model for a cluster's points (n, 3) and chromaticity counts (N_BINS,), or why none fits."""
+    def _fit(self, pts: np.ndarray, features: np.ndarray, models: Models) -> _Fit:
+        """The best model for a cluster's points (n, 3) and additive features (N_BINS + 2,: chromaticity
+        counts, pixels with a surface normal, all pixels), or why none fits."""
         p = self.params
         extents = oriented_extents(pts, trim=_EXTENT_PERCENTILE)
+        noisy = features[N_BINS] < p.min_known_fraction * features[N_BINS + 1]
+        counts = features[:N_BINS] if p.use_color and features[:N_BINS].sum() > 0 else None
         ids = sorted(models)
-        sizes = np.array(
-            [size_cost(extents, models[i].bbox_size, p.oversize_weight, p.depth_weight, p.size_slack_m) for i in ids]
-        )
-        overlap = np.full(len(ids), np.nan)
-        if p.use_color and counts.sum() > 0:
-            for k, i in enumerate(ids):
-                hist = model_chroma_histogram(models[i])
-                if hist is not None:
-                    overlap[k] = histogram_overlap(counts, hist)
+        terms = np.array([self._terms(extents, counts, models[i]) for i in ids])  # (M, 2)
+        sizes, overlap = terms[:, 0], terms[:, 1]
         fits_size = sizes <= p.size_tolerance
         colored = ~np.isnan(overlap)
         fits_color = ~colored | (overlap >= p.min_color_overlap)
@@ -276,7 +299,29 @@ class DepthClusterDetector(Detector):
             i for i, c, good in zip(ids, sizes, fits_size, strict=True) if good and c <= sizes[k] + p.same_size_margin
         ]
         color = None if np.isnan(overlap[k]) else float(overlap[k])
+        if noisy:  # its size and colours may fit, but it has no surface: flying pixels between two depths
+            return _Fit(None, float(total[k]), float(sizes[k]), color, extents, [], "noise at a depth edge")
         return _Fit(ids[k], float(total[k]), float(sizes[k]), color, extents, tied, "")
+
+    def _terms(self, extents: np.ndarray, counts: np.ndarray | None, model: ObjectModel) -> tuple[float, float]:
+        """Size misfit and colour overlap (nan: no colour to compare) of a cluster against ``model``:
+        against its best-matching rendered view (``use_views``), or its box sizes and whole-surface
+        histogram."""
+        p = self.params
+        hist = model_chroma_histogram(model) if counts is not None else None
+        if not p.use_views:
+            size = size_cost(extents, model.bbox_size, p.oversize_weight, p.depth_weight, p.size_slack_m)
+            return size, (np.nan if hist is None else histogram_overlap(counts, hist))  # type: ignore[arg-type]
+        views = model_views(model)
+        diff = extents[None, :] - views.extents  # (V, 3): both sorted, largest first
+        scale = np.maximum(views.extents, _MIN_VIEW_EXTENT_M)
+        rel = np.where(diff > 0, p.oversize_weight * np.maximum(diff - p.size_slack_m, 0.0), -diff) / scale
+        size_v = rel[:, 0] + rel[:, 1] + p.depth_weight * rel[:, 2]
+        overlap_v = np.full(len(size_v), np.nan)
+        if counts is not None and views.hist is not None:
+            overlap_v = np.minimum(counts[None, :] / counts.sum(), views.hist).sum(axis=1)
+        v = int(np.argmin(size_v + p.color_weight * (1.0 - np.nan_to_num(overlap_v, nan=1.0))))
+        return float(size_v[v]), float(overlap_v[v])
 
     def _split(
         self,
@@ -287,8 +332,9 @@ class DepthClusterDetector(Detector):
         models: Models,
         min_area: float,
         shape: tuple[int, int],
-    ) -> list[Detection]:
-        """Detections of the groups of a rejected cluster's fragments (its box's points, colours and mask)."""
+    ) -> tuple[list[Detection], float]:
+        """Detections of the groups of a cluster's fragments (its box's points, colours and mask), and the
+        partition's cost (Σ pixels × cost per pixel, plus ``group_cost`` per group beyond the first)."""
         p = self.params
         frags = fragment_region(points, rgb, local, color_edge=p.color_edge, normal_edge_deg=p.normal_edge_deg)
 
@@ -300,7 +346,9 @@ class DepthClusterDetector(Detector):
             return (p.unexplained_cost if fit.reason == "rejected by size" else p.clutter_cost), fit, False
 
         out = []
-        for group, _, fit, fits in regroup_fragments(frags, cost, group_cost_px=p.group_cost * min_area):
+        groups = regroup_fragments(frags, cost, group_cost_px=p.group_cost * min_area)
+        total = sum(float(g.sum()) * c for g, c, _, _ in groups) + p.group_cost * min_area * (len(groups) - 1)
+        for group, _, fit, fits in groups:
             if not fits or group.sum() < min_area:
                 continue
             fit = self._solid_check(fit, points, group, models)
@@ -314,7 +362,7 @@ class DepthClusterDetector(Detector):
             det = self._detection(fit, full, box)  # type: ignore[arg-type]
             det.extra["split"] = True
             out.append(det)
-        return out
+        return out, total
 
     def _solid_check(self, fit: _Fit, points: np.ndarray, mask: np.ndarray, models: Models) -> _Fit:
         """The fit, or a rejection when a solid model (solidity ≥ 0.8) was fitted to a region that lies

@@ -6,7 +6,7 @@ import numpy as np
 import trimesh
 
 from posekit.geometry.camera import depth_to_point_map
-from posekit.geometry.grouping import fragment_region, region_relief, regroup_fragments
+from posekit.geometry.grouping import fragment_region, normal_known, region_relief, regroup_fragments
 from posekit.geometry.render import render_scene
 from posekit.geometry.se3 import look_at
 from posekit.types import CameraIntrinsics, ObjectModel
@@ -107,3 +107,17 @@ def test_relief_tells_a_solid_from_a_cavity() -> None:
     render = render_scene(INTR, [(half, bowl_cam)])
     pts = depth_to_point_map(render.depth.astype(np.float32), INTR)
     assert region_relief(pts, render.instance == 0) < -0.01
+
+
+def test_normal_known_is_false_on_flying_pixels_between_two_depths() -> None:
+    # a box in front of a far wall: the box's face has normals; a smear of pixels across the jump has none
+    out, points = _scene([(_box((0.1, 0.1, 0.1)), [0.0, 0.0, 0.05])])
+    mask = out.instance == 0
+    known = normal_known(points, mask)
+    assert known[mask].mean() > 0.85
+    # a strip of pixels scattered between 0.6 m and 1.2 m, as at the edge of an object in front of a wall
+    h, w = 60, 30
+    z = np.random.default_rng(0).uniform(0.6, 1.2, (h, w)).astype(np.float32)
+    intr = CameraIntrinsics(fx=500.0, fy=500.0, cx=w / 2, cy=h / 2, width=w, height=h)
+    smear = depth_to_point_map(z, intr)
+    assert normal_known(smear, np.ones((h, w), bool)).mean() < 0.5  # depth_clusters wants 0.85 of a cluster

@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial.transform import Rotation
 
 from posekit.geometry.planes import (
     depth_edges,
     fit_height_plane,
     fit_inverse_depth_plane,
     fit_planes_ransac,
+    oriented_extents,
     planar_frame,
     planarity_rms_m,
     principal_plane,
@@ -108,3 +110,14 @@ def test_preemptive_ransac_keeps_the_plane_and_counts_on_all_score_points() -> N
     assert abs(abs(plane[:3] @ n) - 1.0) < 0.01
     truth = np.count_nonzero(np.abs(points @ plane[:3] + plane[3]) < 0.005)
     assert abs(count - truth) < 0.1 * truth  # estimated from 3000 of 10 000 points
+
+
+def test_oriented_extents_of_an_l_of_two_carton_faces_measure_the_carton() -> None:
+    # the front (16 × 10 cm) and side (16 × 6 cm) faces of a standing carton, seen across its edge
+    rng = np.random.default_rng(0)
+    z = rng.uniform(0.0, 0.16, 4000)
+    front = np.c_[rng.uniform(0.0, 0.10, 2000), np.zeros(2000), z[:2000]]
+    side = np.c_[np.zeros(2000), rng.uniform(0.0, 0.06, 2000), z[2000:]]
+    rot = Rotation.from_euler("zx", [35.0, 20.0], degrees=True).as_matrix()
+    ext = oriented_extents(np.r_[front, side] @ rot.T + [0.1, -0.2, 0.9])
+    np.testing.assert_allclose(ext, [0.16, 0.10, 0.06], atol=0.004)

@@ -230,8 +230,17 @@ def test_touching_cartons_are_split_by_colour_and_a_merge_says_why() -> None:
     for obj_id, inst in ((1, 0), (2, 1)):
         gt = instance == inst
         assert (by_id[obj_id].mask & gt).sum() / (by_id[obj_id].mask | gt).sum() > 0.8
-    # without the split the pair is one cluster too wide for either carton, and the detector says so
-    plain = DepthClusterDetector({"split_regions": False})
+    # without the split the pair is one cluster; seen square-on it is too wide for either carton's box
+    plain = DepthClusterDetector({"split_regions": False, "use_views": False})
     assert plain.detect(frame=frame, models=_carton_models()) == []
     reasons = [d["reason"] for d in plain.last_diagnostics if d["area_px"] > 1000]
     assert reasons == ["rejected by size"], plain.last_diagnostics
+
+
+def test_without_the_split_a_merged_pair_matches_a_diagonal_view_only_by_half_its_colour() -> None:
+    # a carton seen across its vertical edge is as wide as the flush pair, so only colour tells them apart
+    frame, _ = touching_cartons_scene()
+    dets = DepthClusterDetector({"split_regions": False}).detect(frame=frame, models=_carton_models())
+    assert len(dets) <= 1
+    for det in dets:
+        assert det.extra["color_overlap"] <= 0.6, det.extra
