@@ -143,7 +143,7 @@ def main() -> None:
             f"# depth_clusters in clutter: fresh frames, seed {args.seed}",
             "",
             "Objects found at IoU ≥ 0.5 with the right obj_id (of those ≥ 10 % visible), false positives,",
-            f"per object, and what the detector dropped and why. Command: `{' '.join(sys.argv)}`.",
+            f"per object, and what the detector dropped and why. Command: `.venv/bin/python {' '.join(sys.argv)}`.",
         ]
         for name, path in sets.items():
             configs = {"defaults": {}, "planes only": PLANES_ONLY}
