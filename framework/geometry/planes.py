@@ -99,16 +99,18 @@ def _min_perimeter_rectangle(points_2d: np.ndarray) -> np.ndarray:
     return np.array([w[k], h[k]])
 
 
-def oriented_extents(points: np.ndarray, trim: float = 1.0) -> np.ndarray:
+def oriented_extents(points: np.ndarray, trim: float = 1.0, max_points: int = 3000) -> np.ndarray:
     """(3,) extents of ``points: (N, 3)`` along a tight box, largest first, metres.
 
     Each principal direction in turn is taken as the box's third axis, with the smallest-perimeter
     rectangle of the points in the plane of the other two; the box with the smallest sum of sides
     wins. An L of two faces of a carton thus measures the carton, not its diagonal (its least
     principal direction can lie across the L). Points beyond the ``trim`` and 100 − ``trim``
-    percentiles along any principal axis (flying pixels at an edge) are left out.
+    percentiles along any principal axis (flying pixels at an edge) are left out. Every k-th of more
+    than ``max_points`` points is used (a pixel grid's points: the extents move by a pixel or so).
     """
     pts = np.asarray(points, dtype=np.float64)
+    pts = pts[:: max(1, -(-len(pts) // max_points))]
     if len(pts) < 3:
         return np.zeros(3)
     vt = point_directions(pts)

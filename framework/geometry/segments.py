@@ -105,27 +105,29 @@ def _cut_bridges(keep: np.ndarray, radius_px: int) -> tuple[int, np.ndarray, np.
     if small[1:].any():
         core = (~small[core_labels]).astype(np.uint8)
         n_core, core_labels = cv2.connectedComponents(core, connectivity=8)
-    _, orig, orig_stats, _ = cv2.connectedComponentsWithStats(keep.astype(np.uint8), connectivity=8)
-    labels = np.zeros(keep.shape, dtype=np.int32)
-    if n_core > 1:
-        _, (iy, ix) = ndimage.distance_transform_edt(core == 0, return_indices=True)
-        same = orig[iy, ix] == orig  # the nearest core lies in the pixel's own region
-        labels = np.where(keep & same, core_labels[iy, ix], 0).astype(np.int32)
-        # a pixel whose nearest core is another region's (a long shaft beside a hammer) takes the
-        # nearest core of its own region: one distance transform per such region, in its box
-        for region in np.unique(orig[keep & ~same & (orig > 0)]):
-            x, y, w, h = (int(v) for v in orig_stats[region, :4])
-            box = (slice(y, y + h), slice(x, x + w))
-            own_core = (orig[box] == region) & (core[box] > 0)
-            if not own_core.any():
-                continue
-            _, (by, bx) = ndimage.distance_transform_edt(~own_core, return_indices=True)
-            todo = (orig[box] == region) & (labels[box] == 0)
-            labels[box][todo] = core_labels[box][by[todo], bx[todo]]
-    rest = keep & (labels == 0)  # regions without a core
-    labels[rest] = orig[rest] + (n_core - 1)
-    _, inverse = np.unique(labels, return_inverse=True)  # compact: 0 stays 0 (it is always present)
-    labels = inverse.reshape(labels.shape).astype(np.int32)
+    n_orig, orig, orig_stats, _ = cv2.connectedComponentsWithStats(keep.astype(np.uint8), connectivity=8)
+    # each core lies inside one region of ``keep``: a region with one core is that core's, one with
+    # none keeps its own label, and in one with several every pixel takes its nearest core (in its box)
+    in_core = core > 0
+    region_of_core = np.zeros(n_core, dtype=np.int64)
+    region_of_core[core_labels[in_core]] = orig[in_core]
+    cores_in = np.bincount(region_of_core[1:], minlength=n_orig)
+    lut = np.zeros(n_orig, dtype=np.int64)
+    lut[region_of_core[1:]] = np.arange(1, n_core)  # the region's core where it has exactly one
+    lut[cores_in == 0] = np.arange(n_orig)[cores_in == 0] + (n_core - 1)
+    lut[cores_in > 1] = 0
+    lut[0] = 0
+    labels = lut[orig].astype(np.int32)
+    for region in np.flatnonzero(cores_in > 1):
+        x, y, w, h = (int(v) for v in orig_stats[region, :4])
+        box = (slice(y, y + h), slice(x, x + w))
+        mine = orig[box] == region
+        _, (by, bx) = ndimage.distance_transform_edt(~(mine & in_core[box]), return_indices=True)
+        labels[box][mine] = core_labels[box][by[mine], bx[mine]]
+    present = np.zeros(int(labels.max()) + 1, dtype=bool)
+    present[labels.ravel()] = True
+    present[0] = True
+    labels = (np.cumsum(present) - 1).astype(np.int32)[labels]  # compact: 0 stays 0
     n = int(labels.max()) + 1
     return n, labels, _label_stats(labels, n)
 
@@ -154,11 +156,17 @@ def _regrow(labels: np.ndarray, band: np.ndarray, radius_px: int, z: np.ndarray,
     and when its depth ``z`` (H, W) is within ``jump`` × z of that region's nearest pixel."""
     if not band.any() or not labels.any():
         return labels
-    dist, (iy, ix) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
-    fill = band & (labels == 0) & (dist <= radius_px)
-    fill &= np.abs(z - z[iy, ix]) <= jump * z
+    # only labels within radius_px of a band pixel matter: the band's box grown by that is exact
+    ys, xs = np.nonzero(band)
+    r = int(np.ceil(radius_px)) + 1
+    y0, x0 = max(int(ys.min()) - r, 0), max(int(xs.min()) - r, 0)
+    box = (slice(y0, int(ys.max()) + r + 1), slice(x0, int(xs.max()) + r + 1))
+    lab, zb = labels[box], z[box]
+    dist, (iy, ix) = ndimage.distance_transform_edt(lab == 0, return_indices=True)
+    fill = band[box] & (lab == 0) & (dist <= radius_px)
+    fill &= np.abs(zb - zb[iy, ix]) <= jump * zb
     out = labels.copy()
-    out[fill] = labels[iy[fill], ix[fill]]
+    out[box][fill] = lab[iy[fill], ix[fill]]
     return out
 
 
@@ -445,7 +453,7 @@ def curved_support_pixels(
     b = _CURVE_BLOCK_PX
     h, w = valid.shape
     sub, sub_ok, normals = _smoothed_block_normals(points, valid, b, _CURVE_SMOOTH)
-    seeds, _ = block_mean_point_map(np.broadcast_to(on_plane[..., None], (h, w, 3)).astype(np.float64), valid, b)
+    seeds = block_fraction(on_plane, valid, b)
     cos_tilt = math.cos(math.radians(max_tilt_deg))
     step_m = max_step_m * np.maximum(sub[..., 2], 1.0) ** 2  # depth noise and steps grow with z²
     removed_cells = np.zeros(sub_ok.shape, dtype=bool)
@@ -460,14 +468,14 @@ def curved_support_pixels(
         cand &= ~_steps(height, sub_ok, step_m)  # a flat object's rim stops the growth
         count, labels = cv2.connectedComponents(cand.astype(np.uint8), connectivity=4)
         cells = np.bincount(labels.ravel(), minlength=count)
-        seeded = np.bincount(labels.ravel(), weights=seeds[..., 0].ravel(), minlength=count)
+        seeded = np.bincount(labels.ravel(), weights=seeds.ravel(), minlength=count)
         good = seeded >= min_seed_fraction * np.maximum(cells, 1)
         good[0] = False
         mine = good[labels] & ~removed_cells
         removed_cells |= mine
         cell_height[mine] = height[mine]
         cell_plane[mine] = i
-    like = valid & like_cells.repeat(b, 0).repeat(b, 1)[:h, :w]
+    like = valid & _cells_to_pixels(like_cells, b, (h, w))
     if not removed_cells.any():
         return np.zeros((h, w), dtype=bool), like
     # every cell takes its nearest support cell's height, then the 5-cell median: the surface under a
@@ -475,15 +483,23 @@ def curved_support_pixels(
     _, (iy, ix) = ndimage.distance_transform_edt(~removed_cells, return_indices=True)
     surface = cv2.medianBlur(cell_height[iy, ix].astype(np.float32), 5)
     near = ndimage.binary_dilation(removed_cells, iterations=1)
-    owner = (iy.repeat(b, 0).repeat(b, 1)[:h, :w], ix.repeat(b, 0).repeat(b, 1)[:h, :w])
-    cells = (
-        np.minimum(np.arange(h) // b, surface.shape[0] - 1)[:, None],
-        np.minimum(np.arange(w) // b, surface.shape[1] - 1)[None, :],
-    )
-    near_px = near[cells]
-    planes = np.array([s.plane for s in supports])[cell_plane[owner]]  # (H, W, 4): the owning cell's plane
-    px_height = np.einsum("hwc,hwc->hw", points, planes[..., :3]) + planes[..., 3]
-    return valid & near_px & (np.abs(px_height - surface[cells]) < _CURVE_BAND * distance_m), like
+    planes = np.array([s.plane for s in supports], dtype=np.float32)[cell_plane[iy, ix]]  # the owner cell's
+    # per pixel, in float32 whole-image operations: its cell's plane (h, w, 4) and surface height
+    px_plane = _cells_to_pixels(np.concatenate([planes, surface[..., None]], axis=-1), b, (h, w))
+    px_height = np.einsum("hwc,hwc->hw", points.astype(np.float32), px_plane[..., :3]) + px_plane[..., 3]
+    near_px = _cells_to_pixels(near, b, (h, w))
+    return valid & near_px & (np.abs(px_height - px_plane[..., 4]) < _CURVE_BAND * distance_m), like
+
+
+def _cells_to_pixels(cells: np.ndarray, block_px: int, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W[, C]) each pixel's value of its ``block_px`` cell in ``cells`` (h, w[, C]) (bool or float32)."""
+    hh, ww = cells.shape[:2]
+    b = int(block_px)
+    src = cells.astype(np.uint8) if cells.dtype == bool else np.ascontiguousarray(cells)
+    out = cv2.resize(src, (ww * b, hh * b), interpolation=cv2.INTER_NEAREST)[: shape[0], : shape[1]]
+    if src.ndim == 3 and out.ndim == 2:  # OpenCV drops a single channel's axis
+        out = out[..., None]
+    return out.astype(bool) if cells.dtype == bool else out
 
 
 def crease_edges(points: np.ndarray, valid: np.ndarray, params: Any) -> np.ndarray | None:
@@ -503,21 +519,38 @@ def crease_edges(points: np.ndarray, valid: np.ndarray, params: Any) -> np.ndarr
     )
 
 
+def block_fraction(mask: np.ndarray, valid: np.ndarray, block_px: int) -> np.ndarray:
+    """(h, w) float32: the share of each ``block_px`` square's ``valid`` pixels that are in ``mask``
+    (both (H, W) bool; 0 where none is valid), with h = ⌈H / block_px⌉ and w likewise."""
+    b = int(block_px)
+    h, w = valid.shape
+    hh, ww = -(-h // b), -(-w // b)
+    both = np.stack([valid & mask, valid], axis=-1).astype(np.float32)
+    if hh * b != h or ww * b != w:
+        both = cv2.copyMakeBorder(both, 0, hh * b - h, 0, ww * b - w, cv2.BORDER_CONSTANT, value=0)
+    sums = cv2.resize(both, (ww, hh), interpolation=cv2.INTER_AREA).reshape(hh, ww, 2)
+    return np.where(sums[..., 1] > 0, sums[..., 0] / np.maximum(sums[..., 1], 1e-30), 0.0).astype(np.float32)
+
+
 def block_mean_point_map(points: np.ndarray, valid: np.ndarray, block_px: int) -> tuple[np.ndarray, np.ndarray]:
     """The mean valid point of each ``block_px`` square: (h, w, 3) float64 and its (h, w) validity.
 
-    h = ⌈H / block_px⌉ and w likewise; a block without a valid pixel is invalid (zeros).
+    h = ⌈H / block_px⌉ and w likewise; a block without a valid pixel is invalid (zeros). The sums
+    run in float32 (OpenCV's area resize of the zero-padded map: 7× numpy's strided sums; 0.1 µm).
     """
     b = int(block_px)
     h, w = valid.shape
-    ph, pw = -h % b, -w % b
-    weight = np.pad(valid.astype(np.float64), ((0, ph), (0, pw)))
-    pts = np.pad(np.where(valid[..., None], points, 0.0), ((0, ph), (0, pw), (0, 0)))
-    hh, ww = weight.shape[0] // b, weight.shape[1] // b
-    count = weight.reshape(hh, b, ww, b).sum(axis=(1, 3))
-    sums = pts.reshape(hh, b, ww, b, 3).sum(axis=(1, 3))
-    ok = count > 0
-    return np.where(ok[..., None], sums / np.maximum(count, 1.0)[..., None], 0.0), ok
+    hh, ww = -(-h // b), -(-w // b)
+    weight = valid.astype(np.float32)
+    pts = np.where(valid[..., None], points, 0.0).astype(np.float32)
+    if hh * b != h or ww * b != w:
+        pad = (0, hh * b - h, 0, ww * b - w, cv2.BORDER_CONSTANT)
+        weight, pts = cv2.copyMakeBorder(weight, *pad, value=0), cv2.copyMakeBorder(pts, *pad, value=0)
+    count = cv2.resize(weight, (ww, hh), interpolation=cv2.INTER_AREA).reshape(hh, ww)
+    sums = cv2.resize(pts, (ww, hh), interpolation=cv2.INTER_AREA).reshape(hh, ww, 3)
+    ok = count > 0.5 / (b * b)
+    mean = sums.astype(np.float64) / np.maximum(count, 1e-30)[..., None]
+    return np.where(ok[..., None], mean, 0.0), ok
 
 
 def concave_creases(

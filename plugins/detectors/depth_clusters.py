@@ -189,7 +189,7 @@ class DepthClusterDetector(Detector):
             0.06, gt=0, description="Lab colour change per px that cuts a rejected cluster (ΔE/100)"
         )
         resplit_above: float = Field(
-            0.35, ge=0, description="a cluster fitted at a higher cost is also split, and the better explanation kept"
+            1.0, ge=0, description="a cluster fitted at a higher cost is also split, and the better explanation kept"
         )
         group_cost: float = Field(
             5.0,
