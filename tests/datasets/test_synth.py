@@ -195,6 +195,8 @@ def test_dark_tableware_drops_out_on_the_l515():
 def test_objects_rest_on_a_support_in_the_base_frame(name):
     synth = Synthesizer(name, seed=2, noise=0, width=160 if name == "small-parts" else 96)
     heights = {0.0, 0.42}  # the table / floor / line, and the shop shelf's board
+    if name == "retail-boxes":
+        heights = {0.0, 0.22}  # the shop table and the display shelf on its back
     for im_id in range(2):
         result = synth.render(0, im_id)
         frame = result.frame
@@ -489,3 +491,23 @@ def test_a_textured_user_mesh_is_rendered_with_its_texture(tmp_path):
     root = generate("retail-fallen", tmp_path / "bop", frames=1, seed=1, width=96, meshes=[tmp_path / "box.ply"])
     written = BopDataset(root).models()[model.obj_id]
     np.testing.assert_array_equal(written.texture, model.texture)
+
+
+def test_retail_boxes_stand_in_touching_groups_on_the_table_and_the_shelf():
+    from posekit.datasets.synth.resting import _hull_xy
+    from posekit.datasets.synth.touching import polygons_overlap
+
+    for seed in (0, 1):
+        placed = Synthesizer("retail-boxes", seed=seed, width=96).scene(0).layout.placements
+        groups: dict[str, list[np.ndarray]] = {}
+        for p in placed:
+            if p.annotated:
+                hull = _hull_xy(p.model.vertices @ p.world_from_obj[:3, :3].T + p.world_from_obj[:3, 3])
+                groups.setdefault(p.label, []).append(hull)
+        assert set(groups) == {"on_shelf", "on_table"}
+        for hulls in groups.values():
+            for i, a in enumerate(hulls):
+                others = hulls[:i] + hulls[i + 1 :]
+                assert not any(polygons_overlap(a, b, -1e-6) for b in others)  # no interpenetration
+                if others:  # each touches a neighbour: within 2 mm (and a little for the hull's rounding)
+                    assert any(polygons_overlap(a, b, 0.0025) for b in others)

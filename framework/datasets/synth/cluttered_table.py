@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
 
 import numpy as np
 
 from posekit.datasets.objects.grocery import GROCERY
-from posekit.datasets.synth.composer import _centroid, _lights, _rest, _static_frame, _wall, _world_from_base
-from posekit.datasets.synth.resting import _hull_xy, footprint_circles
+from posekit.datasets.synth.composer import _centroid, _lights, _static_frame, _wall, _world_from_base
 from posekit.datasets.synth.scene import Placement, PoseWeights, Scenario, SceneContext, SceneLayout, Support, Surface
+from posekit.datasets.synth.touching import place_touching
 from posekit.types import ObjectModel
 
 _TABLE_HALF = (0.45, 0.60)  # half depth (x) and half width (y) of the table top, m
@@ -64,57 +63,6 @@ def _pitcher() -> ObjectModel:
     return GROCERY["pitcher"](0)
 
 
-def _polygons_overlap(a: np.ndarray, b: np.ndarray, gap: float) -> bool:
-    """Whether two convex polygons (n, 2) and (m, 2) come closer than ``gap`` (separating axes)."""
-    edges = np.concatenate([np.roll(a, -1, 0) - a, np.roll(b, -1, 0) - b])
-    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    pa, pb = a @ normals.T, b @ normals.T
-    separated = (pa.min(0) - pb.max(0) >= gap) | (pb.min(0) - pa.max(0) >= gap)
-    return not bool(separated.any())
-
-
-def _place_touching(
-    model_name: str | None,
-    model: ObjectModel,
-    rng: np.random.Generator,
-    placed: Sequence[Placement],
-    hulls: list[np.ndarray],
-    *,
-    annotated: bool,
-    tries: int = 40,
-) -> tuple[Placement, np.ndarray] | None:
-    """A resting pose of ``model`` on z = 0 whose footprint touches (0–2 mm) one placed object's and
-    misses the others' and stays on the table; the first object goes near the table's centre."""
-    for _ in range(tries):
-        pose = _rest(model, rng, _POSES)
-        hull = _hull_xy(model.vertices @ pose[:3, :3].T)
-        hull = hull - hull.mean(axis=0)
-        if not placed:
-            xy = rng.uniform(-0.06, 0.06, 2)
-        else:
-            k = int(rng.integers(len(placed)))
-            ang = rng.uniform(0, 2 * math.pi)
-            u = np.array([math.cos(ang), math.sin(ang)])
-            centre = hulls[k].mean(axis=0)
-            gap = rng.uniform(0.0, 0.002)
-            lo, hi = 0.0, 0.6  # bisection on the distance from the neighbour's centre: overlapping at lo, apart at hi
-            for _ in range(24):
-                mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if _polygons_overlap(hulls[k], hull + centre + mid * u, gap) else (lo, mid)
-            xy = centre + hi * u
-        moved = hull + xy
-        if np.any(np.abs(moved) > np.array(_TABLE_HALF) - 0.03):
-            continue
-        if any(_polygons_overlap(h, moved, 0.0) for h in hulls):
-            continue
-        world = pose.copy()
-        world[:2, 3] = xy
-        circles = footprint_circles((model.vertices @ pose[:3, :3].T)[:, :2]) + np.array([xy[0], xy[1], 0.0])
-        return Placement(model, world, annotated=annotated, circles=circles, label=model_name or ""), moved
-    return None
-
-
 def _build_cluttered(ctx: SceneContext, rng: np.random.Generator) -> SceneLayout:
     """The table, a wall behind it, the floor 0.75 m below; the objects and a pitcher in touching groups."""
     seed = int(rng.integers(1 << 30))
@@ -137,7 +85,7 @@ def _build_cluttered(ctx: SceneContext, rng: np.random.Generator) -> SceneLayout
     placed: list[Placement] = []
     hulls: list[np.ndarray] = []
     for name, model, annotated in items:
-        got = _place_touching(name, model, rng, placed, hulls, annotated=annotated)
+        got = place_touching(model, rng, hulls, _POSES, half_xy=_TABLE_HALF, label=name or "", annotated=annotated)
         if got is not None:
             placed.append(got[0])
             hulls.append(got[1])

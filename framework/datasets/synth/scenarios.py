@@ -6,6 +6,7 @@ from posekit.datasets.synth import (
     brake_plates,
     chair_parts,
     cluttered_table,
+    retail_boxes,
     retail_fallen,
     small_parts,
     tableware,
@@ -25,6 +26,7 @@ SCENARIOS: dict[str, Scenario] = {
         chair_parts.SCENARIO,
         small_parts.SCENARIO,
         cluttered_table.SCENARIO,
+        retail_boxes.SCENARIO,
     )
 }
 
