@@ -30,6 +30,13 @@ methods:
     requires: [depth, mesh]
     summary: Besl–McKay point-to-point ICP with the closed-form SVD step and cKDTree neighbours on the detection region.
 
+  - name: refiners.twin_verification
+    stage: refiner
+    entry: posekit.plugins.refiners.twin_verification:TwinVerification
+    paper: null
+    requires: [depth, mesh]
+    summary: After any refiner, picks the pose or one of its geometric twins (a box turned 180°, a can about its axis) by the rendered print against the image; flags ambiguous poses.
+
   - name: refiners.multistart_icp
     stage: refiner
     entry: posekit.plugins.refiners.multistart_icp:MultiStartICP
@@ -70,7 +77,7 @@ methods:
     entry: posekit.plugins.detectors.depth_clusters:DepthClusterDetector
     paper: "000"
     requires: [depth, mesh]
-    summary: Training-free detector - RANSAC support planes removed, depth-edge-aware clusters, classes by model size then colour.
+    summary: Training-free detector - support planes (and curved cloth) removed, depth-edge- and crease-aware clusters split by colour when touching, classes by rendered views (size and colour).
 
   - name: detectors.depth_segments
     stage: detector

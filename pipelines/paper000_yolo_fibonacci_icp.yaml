@@ -12,4 +12,5 @@ nodes:
   init:   {uses: estimators.bbox_center, inputs: [detect]}
   refine: {uses: refiners.multistart_icp, inputs: [init], params: {base: refiners.projective_icp, starts: fibonacci, n: 24,
                   start_position: mask_centroid, centroid_push: 0.25}}
-  grasp:  {uses: graspers.principal_axis, inputs: [refine], params: {max_width_m: 0.12}}
+  verify: {uses: refiners.twin_verification, inputs: [refine]}
+  grasp:  {uses: graspers.principal_axis, inputs: [verify], params: {max_width_m: 0.12}}

@@ -24,7 +24,15 @@ from posekit.types import CameraIntrinsics, ObjectModel
 if TYPE_CHECKING:
     from posekit.geometry.render import ModelRenderer
 
-__all__ = ["barycentric_weights", "has_colors", "render_albedo", "surface_rgb", "texture_rgb"]
+__all__ = [
+    "barycentric_weights",
+    "has_colors",
+    "render_albedo",
+    "render_albedo_depth",
+    "render_albedo_depth_batch",
+    "surface_rgb",
+    "texture_rgb",
+]
 
 _CORNER_RGB: weakref.WeakKeyDictionary[ObjectModel, np.ndarray] = weakref.WeakKeyDictionary()
 _CORNER_UV: weakref.WeakKeyDictionary[ObjectModel, np.ndarray] = weakref.WeakKeyDictionary()
@@ -122,13 +130,36 @@ def render_albedo(
     Raises:
         InputError: not a rigid pose, bad intrinsics or a mesh that cannot be rendered.
     """
+    rgb, mask, _ = render_albedo_depth(model, cam_from_obj, intrinsics, renderer=renderer)
+    return rgb, mask
+
+
+def render_albedo_depth(
+    model: ObjectModel,
+    cam_from_obj: Any,
+    intrinsics: CameraIntrinsics,
+    *,
+    renderer: ModelRenderer | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`render_albedo` and the rendered depth (H, W) float32 m (0 outside), from one ray cast."""
+    rgb, mask, depth = render_albedo_depth_batch(model, np.asarray(cam_from_obj)[None], intrinsics, renderer=renderer)
+    return rgb[0], mask[0], depth[0]
+
+
+def render_albedo_depth_batch(
+    model: ObjectModel,
+    cam_from_objs: Any,
+    intrinsics: CameraIntrinsics,
+    *,
+    renderer: ModelRenderer | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`render_albedo_depth` at B poses (B, 4, 4) with one ray cast: rgb (B, H, W, 3) float32,
+    silhouettes (B, H, W) bool and depth (B, H, W) float32."""
     from posekit.geometry.render import default_renderer
 
-    out = (renderer or default_renderer()).render_scene(intrinsics, [(model, cam_from_obj)], uvs=True)
-    assert out.uv is not None
-    mask = out.instance == 0
+    depth, face, uv = (renderer or default_renderer()).render_surface_batch(model, cam_from_objs, intrinsics)
+    mask = face >= 0
     idx = np.flatnonzero(mask)
     rgb = np.zeros((mask.size, 3), dtype=np.float32)
-    weights = barycentric_weights(out.uv.reshape(-1, 2)[idx])
-    rgb[idx] = surface_rgb(model, out.face.reshape(-1)[idx], weights)
-    return rgb.reshape(*mask.shape, 3), mask
+    rgb[idx] = surface_rgb(model, face.reshape(-1)[idx], barycentric_weights(uv.reshape(-1, 2)[idx]))
+    return rgb.reshape(*mask.shape, 3), mask, depth

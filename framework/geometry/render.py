@@ -403,6 +403,24 @@ class ModelRenderer:
         Returns:
             (B, H, W) float32 z-depths, 0 where nothing is hit.
         """
+        return self._batch(model, cam_from_objs, intrinsics, surface=False)[0]
+
+    def render_surface_batch(
+        self, model: ObjectModel, cam_from_objs: Any, intrinsics: CameraIntrinsics
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Depths, face ids and barycentric ``(u, v)`` of one model at many poses, from one ray cast.
+
+        Returns:
+            depth (B, H, W) float32 (0 = no hit), face (B, H, W) int64 (−1 = no hit) and
+            uv (B, H, W, 2) float32 (Embree's convention, see :class:`RenderOutput`).
+        """
+        depth, face, uv = self._batch(model, cam_from_objs, intrinsics, surface=True)
+        assert face is not None and uv is not None
+        return depth, face, uv
+
+    def _batch(
+        self, model: ObjectModel, cam_from_objs: Any, intrinsics: CameraIntrinsics, *, surface: bool
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         intr = _check_intrinsics(intrinsics)
         poses = np.asarray(cam_from_objs, dtype=np.float64)
         if poses.ndim != 3 or poses.shape[1:] != (4, 4):
@@ -414,22 +432,26 @@ class ModelRenderer:
             rows, cols = self._window(entry, pose, intr)
             windows.append((rows, cols))
             chunks.append(self._object_rays(pose, intr, rows, cols).reshape(-1, 6))
-        out = np.zeros((len(poses), intr.height, intr.width), dtype=np.float32)
-        if not chunks:
-            return out
-        flat = np.concatenate(chunks)
+        shape = (len(poses), intr.height, intr.width)
+        out = np.zeros(shape, dtype=np.float32)
+        face = np.full(shape, -1, dtype=np.int64) if surface else None
+        uv = np.zeros((*shape, 2), dtype=np.float32) if surface else None
+        flat = np.concatenate(chunks) if chunks else np.zeros((0, 6), np.float32)
         if len(flat) == 0:
-            return out
-        t, _, _, _ = _cast(entry.scene, flat, want_normals=False, want_prim=False)
+            return out, face, uv
+        t, prim, _, bary = _cast(entry.scene, flat, want_normals=False, want_prim=surface, want_uvs=surface)
         offset = 0
         for i, ((rows, cols), chunk) in enumerate(zip(windows, chunks, strict=True)):
-            h = rows.stop - rows.start
-            w = cols.stop - cols.start
-            part = t[offset : offset + len(chunk)]
+            h, w = rows.stop - rows.start, cols.stop - cols.start
+            part = slice(offset, offset + len(chunk))
             offset += len(chunk)
-            if len(chunk):
-                out[i, rows, cols] = np.where(np.isfinite(part), part, 0.0).reshape(h, w)
-        return out
+            if not len(chunk):
+                continue
+            out[i, rows, cols] = np.where(np.isfinite(t[part]), t[part], 0.0).reshape(h, w)
+            if face is not None and uv is not None and prim is not None and bary is not None:
+                face[i, rows, cols] = prim[part].reshape(h, w)
+                uv[i, rows, cols] = bary[part].reshape(h, w, 2)
+        return out, face, uv
 
     def render(self, model: ObjectModel, cam_from_obj: Any, intrinsics: CameraIntrinsics) -> RenderOutput:
         """Depth, normals and face ids of one model (instance 0); ``full_masks`` is its mask."""

@@ -89,8 +89,14 @@ def _carton(size: Sequence[float], prints: dict[str, Print]) -> _Part:
     return _Part(all_verts[first], inverse.ravel()[np.concatenate(faces)], np.concatenate(colors)[first])
 
 
-def _can_label(bands: Sequence[tuple[float, float, Color]], medallion: tuple[float, float, Color] | None) -> Print:
-    """Can wall print from (z0, z1, colour) bands in height fraction; a medallion (angle°, radius, colour)."""
+#: A patch of a can's label: (angle0°, angle1°, height0, height1, colour) in angle about the axis
+#: and height fraction.
+_Patch = tuple[float, float, float, float, Color]
+
+
+def _can_label(bands: Sequence[tuple[float, float, Color]], patches: Sequence[_Patch] = ()) -> Print:
+    """Can wall print from (z0, z1, colour) bands in height fraction, then patches on top (title
+    letters, a medallion, the nutrition panel, a bar code: a real label's print runs all round)."""
 
     def paint(verts: np.ndarray) -> np.ndarray:
         z = verts[:, 2]
@@ -98,12 +104,9 @@ def _can_label(bands: Sequence[tuple[float, float, Color]], medallion: tuple[flo
         out = np.broadcast_to(np.asarray(_STEEL), verts.shape).copy()
         for z0, z1, color in bands:
             out[(h >= z0) & (h <= z1)] = color
-        if medallion is not None:
-            angle, radius, color = medallion
-            theta = np.degrees(np.arctan2(verts[:, 1], verts[:, 0]))
-            d_theta = (theta - angle + 180.0) % 360.0 - 180.0
-            near = np.hypot(np.radians(d_theta), (h - 0.5) * 1.6) < radius
-            out[near & (h > 0.1) & (h < 0.9)] = color
+        theta = np.degrees(np.arctan2(verts[:, 1], verts[:, 0])) % 360.0
+        for a0, a1, h0, h1, color in patches:
+            out[(theta >= a0) & (theta <= a1) & (h >= h0) & (h <= h1)] = color
         return out
 
     return paint
@@ -174,7 +177,8 @@ def _gelatin_box() -> list[_Part]:
 
 
 def _meat_can() -> list[_Part]:
-    """A potted-meat can, 97 × 50 × 82 mm, rounded corners, blue label with a yellow panel, a key on the lid."""
+    """A potted-meat can, 97 × 50 × 82 mm, rounded corners, a key on the lid; blue label with an
+    off-centre yellow panel in front and a white nutrition panel at the back."""
     outline = _rounded_rect(0.097, 0.050, 0.012, n=6)
     body = _extrude(outline, height=0.082, max_edge=0.006, z0=0.0)
     body = body.subdivide_to_size(max_edge=0.008)
@@ -183,8 +187,9 @@ def _meat_can() -> list[_Part]:
         out = np.broadcast_to(np.asarray(_BLUE), verts.shape).copy()
         h = verts[:, 2] / 0.082
         out[(h < 0.08) | (h > 0.92)] = _STEEL
-        panel = (verts[:, 1] > 0.0) & (np.abs(verts[:, 0]) < 0.03) & (h > 0.3) & (h < 0.7)
-        out[panel] = _YELLOW
+        x = verts[:, 0]
+        out[(verts[:, 1] > 0.0) & (x > -0.038) & (x < 0.012) & (h > 0.35) & (h < 0.78)] = _YELLOW
+        out[(verts[:, 1] < 0.0) & (x > 0.005) & (x < 0.040) & (h > 0.15) & (h < 0.55)] = _WHITE
         return out
 
     key_path = np.array([[0.030, 0.0, 0.0835], [0.042, 0.0, 0.0835], [0.050, 0.0, 0.088]])
@@ -193,9 +198,14 @@ def _meat_can() -> list[_Part]:
 
 
 def _soup_can() -> list[_Part]:
-    """A soup can, 67 mm across, 101 mm tall: red upper and white lower label, a gold medallion on one side."""
-    mesh = _revolve(_can_profile(0.0335, 0.101), sections=48)
-    paint = _can_label([(0.06, 0.55, _WHITE), (0.55, 0.94, _RED)], (20.0, 0.35, (0.85, 0.65, 0.15)))
+    """A soup can, 67 mm across, 101 mm tall: red upper and white lower label, white title letters
+    on the red, a gold medallion, a grey nutrition panel and a black bar code on the white."""
+    mesh = _revolve(_can_profile(0.0335, 0.101), sections=120)  # a vertex every 3° carries the print
+    gold: Color = (0.85, 0.65, 0.15)
+    letters = [(a, a + 14.0, 0.66, 0.84, _WHITE) for a in (0.0, 22.0, 44.0, 66.0)]
+    patches = [*letters, (10.0, 50.0, 0.22, 0.45, gold), (150.0, 215.0, 0.12, 0.50, _GREY)]
+    patches += [(a, a + 4.0, 0.15, 0.35, (0.05, 0.05, 0.05)) for a in (258.0, 267.0, 276.0, 285.0)]
+    paint = _can_label([(0.06, 0.55, _WHITE), (0.55, 0.94, _RED)], patches)
     return [_part(mesh, paint)]
 
 

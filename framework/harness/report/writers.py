@@ -124,8 +124,9 @@ _POSE_PARAMETERS_INTRO = (
 )
 
 _LEFT_OUT_INTRO = (
-    'Candidates a node dropped, counted by the reason it recorded (a detector\'s region "merged with the support" '
-    'or "rejected by size", say); predictions.jsonl lists each one under diagnostics, with its details.'
+    "Candidates a node dropped or flagged, counted by the reason it recorded (a detector's region \"merged with the "
+    'support" or "rejected by size"; a pose left "ambiguous twin" because neither shape nor print tells it from a '
+    "turned copy); predictions.jsonl lists each one under diagnostics, with its details."
 )
 
 _SECTIONS = [
@@ -134,7 +135,7 @@ _SECTIONS = [
     ("per_object", "Per object"),
     ("pose_parameters", "Pose-parameter errors (paper 003)"),
     ("stages", "Time per stage"),
-    ("left_out", "What the stages left out"),
+    ("left_out", "What the stages left out or flagged"),
     ("samples", "Overlays: sample frames"),
     ("worst", "Overlays: worst estimates"),
 ]
