@@ -16,17 +16,20 @@ from __future__ import annotations
 import itertools
 import weakref
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from posekit.datasets.models import sample_points
 from posekit.geometry.se3 import axis_angle_to_matrix, rotation_angle_deg
 from posekit.geometry.surface import surface_moments, surface_principal_axes
+from posekit.lazy import lazy_module
 from posekit.registration.steps import kabsch_batch
 from posekit.types import ObjectModel
 
 __all__ = ["ShapeTwins", "shape_twins", "twin_poses"]
+
+spatial = lazy_module("scipy.spatial")
 
 #: Principal variances this close (relative) make the distinct axis a candidate axis of revolution.
 _SAME_VARIANCE = 0.05
@@ -83,7 +86,7 @@ def _about(rotations: np.ndarray, centre: np.ndarray) -> np.ndarray:
 
 
 def _misfit(
-    points: np.ndarray, normals: np.ndarray, tree: cKDTree, transforms: np.ndarray, gap_m: float
+    points: np.ndarray, normals: np.ndarray, tree: Any, transforms: np.ndarray, gap_m: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per map (K,): the share of moved samples off the surface (none of the 4 nearest samples has
     its plane within ``gap_m`` and its normal within 45°) and the mean point-to-plane distance, m."""
@@ -115,7 +118,7 @@ def _distinct(transforms: np.ndarray, outliers: np.ndarray, min_deg: float = 10.
     return keep
 
 
-def _refine(points: np.ndarray, tree: cKDTree, transforms: np.ndarray, iterations: int = 20) -> np.ndarray:
+def _refine(points: np.ndarray, tree: Any, transforms: np.ndarray, iterations: int = 20) -> np.ndarray:
     """(K, 4, 4) ``transforms`` refined so that they map the samples onto themselves: point-to-point
     ICP (Kabsch), the pairs beyond three times their median distance dropped (a key, a flap)."""
     out = transforms.copy()
@@ -154,7 +157,7 @@ def shape_twins(
     centroid = surface_moments(model.vertices, model.faces)[1]
     lo, hi = np.percentile((points - centroid) @ axes.T, [2.0, 98.0], axis=0)
     centre = centroid + (0.5 * (lo + hi)) @ axes
-    tree = cKDTree(points)
+    tree = spatial.cKDTree(points)
     gap = max(gap_m, 0.01 * model.diameter)
     axis, step, perpendicular = None, None, None
     rel = np.abs(np.diff(variances)) / np.maximum(variances[:-1], 1e-300)  # (2,): v0 vs v1, v1 vs v2
@@ -170,14 +173,14 @@ def shape_twins(
             np.stack([axis_angle_to_matrix(axis * (2 * np.pi * k / roll_steps)) for k in range(roll_steps)]), centre
         )
         flip = _refine(
-            points[::3], cKDTree(points[::3]), _about(axis_angle_to_matrix(perpendicular * np.pi)[None], centre)
+            points[::3], spatial.cKDTree(points[::3]), _about(axis_angle_to_matrix(perpendicular * np.pi)[None], centre)
         )
         candidates = np.concatenate([rolls[1:], rolls @ flip])
     else:
         rough = _about(axes.T @ _group_rotations() @ axes, centre)  # the group in the principal frame
         # near-equal variances (a 97 × 82 mm can face) leave the axes unstable: a key tilts them by
         # degrees, so every candidate is refined (on a third of the samples) before it is judged
-        candidates = _refine(points[::3], cKDTree(points[::3]), rough)
+        candidates = _refine(points[::3], spatial.cKDTree(points[::3]), rough)
     outliers, misfit = _misfit(points, normals, tree, candidates, gap)
     keep = (outliers <= max_outliers) & _distinct(candidates, outliers)
     twins = ShapeTwins(centre, candidates[keep], misfit[keep], outliers[keep], axis, step)
