@@ -115,6 +115,17 @@ class ObjectView:
     rgb: np.ndarray | None
     region: np.ndarray | None
 
+    def halved(self) -> ObjectView:
+        """Every second pixel of every second row (a quarter of the rays, for coarse search): pixel
+        (u, v) of the result is pixel (2u, 2v) here."""
+        k = self.intrinsics
+        intr = CameraIntrinsics(
+            fx=k.fx / 2, fy=k.fy / 2, cx=k.cx / 2, cy=k.cy / 2, width=(k.width + 1) // 2, height=(k.height + 1) // 2
+        )
+        rgb = None if self.rgb is None else self.rgb[::2, ::2]
+        region = None if self.region is None else self.region[::2, ::2]
+        return ObjectView(intr, self.depth[::2, ::2], rgb, region)
+
 
 def object_view(frame: Frame, model: ObjectModel, cam_from_obj: np.ndarray, region: np.ndarray | None) -> ObjectView:
     """The :class:`ObjectView` of ``model`` near ``cam_from_obj`` (4, 4) in ``frame`` (its window:

@@ -43,6 +43,8 @@ __all__ = ["TwinVerification"]
 _STEPS = ((0.008, 8.0), (0.004, 4.0), (0.002, 2.0))
 #: A move must raise the correlation by this much.
 _MIN_GAIN = 0.002
+#: Windows at least this many pixels across are searched at half resolution (the final steps at full).
+_HALVE_ABOVE_PX = 60
 #: Two twins that differ in colour in fewer pixels than this look alike.
 _MIN_DIFFERING_PX = 30
 
@@ -169,7 +171,8 @@ class TwinVerification(Refiner):
         region = None if hyp.detection is None else hyp.detection.mask
         poses = _candidates(hyp.cam_from_obj, twins, p.axis_slide_m)
         view = object_view(frame, model, poses[0], region)
-        scores = self._score(view, model, poses)
+        coarse = view.halved() if min(view.depth.shape) >= _HALVE_ABOVE_PX else view  # for the search only
+        scores = self._score(coarse, model, poses)
         fits = scores.geometry >= scores.geometry[0] - p.geometry_margin  # as good as the estimate in depth
         info: dict[str, Any] = {"twins": len(twins)}
         if scores.colours is None or not np.isfinite(scores.appearance[fits]).any():
@@ -177,7 +180,7 @@ class TwinVerification(Refiner):
         order = [int(b) for b in np.argsort(-np.nan_to_num(scores.appearance, nan=-np.inf)) if fits[b]]
         groups = _groups(order, poses, twins, p.far_deg, p.max_rivals)
         if p.align:
-            aligned = np.stack([self._align(view, model, twins, poses[b]) for b in groups])
+            aligned = np.stack([self._align(view, coarse, model, twins, poses[b]) for b in groups])
         else:
             aligned = poses[groups]
         final = self._score(view, model, aligned)
@@ -234,16 +237,20 @@ class TwinVerification(Refiner):
         self.diagnose("ambiguous twin", obj_id=hyp.obj_id, why=why, angle_deg=twin["angle_deg"])
         return self._annotate(hyp, poses[0], {**info, "why": why}, ambiguous=True, twin=twin)
 
-    def _align(self, view: ObjectView, model: ObjectModel, twins: ShapeTwins, pose: np.ndarray) -> np.ndarray:
-        """``pose`` moved by a pattern search (:data:`_STEPS`) to where the print correlates best, each
-        move keeping the depth fit within a third of ``geometry_margin``."""
-        for slide_m, turn_deg in _STEPS:
+    def _align(
+        self, view: ObjectView, coarse: ObjectView, model: ObjectModel, twins: ShapeTwins, pose: np.ndarray
+    ) -> np.ndarray:
+        """``pose`` moved by a pattern search (:data:`_STEPS`; the coarser steps in the ``coarse``
+        view) to where the print correlates best, each move keeping the depth fit within a third of
+        ``geometry_margin``."""
+        for step, (slide_m, turn_deg) in enumerate(_STEPS):
             moves = _moves(twins, slide_m, turn_deg)
+            where = view if step == len(_STEPS) - 1 else coarse
             for _ in range(3):  # at most 3 moves per step size
                 cands = np.concatenate([pose[None], pose @ moves])
-                got = self._score(view, model, cands)
+                got = self._score(where, model, cands)
                 if not np.isfinite(got.appearance[0]):
-                    return pose
+                    break
                 ok = got.geometry >= got.geometry[0] - self.params.geometry_margin / 3
                 gain = np.where(ok, np.nan_to_num(got.appearance, nan=-np.inf), -np.inf) - got.appearance[0]
                 k = int(np.argmax(gain))

@@ -52,3 +52,14 @@ def test_a_pose_in_front_of_the_surface_is_contradicted() -> None:
     scores = score_poses(view, model, np.stack([inst.cam_from_obj, near]))
     assert scores.geometry[0] > 0.9 and scores.geometry[1] < 0.0
     assert scores.residual_m[1] > scores.residual_m[0]
+
+
+def test_a_halved_view_sees_every_second_pixel() -> None:
+    frame, inst, model = _scene()
+    view = object_view(frame, model, inst.cam_from_obj, inst.mask_visib)
+    half = view.halved()
+    full_depth = render_albedo_depth(model, inst.cam_from_obj, view.intrinsics)[2]
+    half_depth = render_albedo_depth(model, inst.cam_from_obj, half.intrinsics)[2]
+    assert half_depth.shape == full_depth[::2, ::2].shape == half.depth.shape
+    np.testing.assert_allclose(half_depth, full_depth[::2, ::2], atol=1e-5)
+    np.testing.assert_array_equal(half.region, view.region[::2, ::2])
