@@ -24,6 +24,8 @@ again, or grasp in a way both twins allow.
 
 from __future__ import annotations
 
+import weakref
+from collections.abc import Mapping
 from dataclasses import replace
 from typing import Any
 
@@ -32,6 +34,7 @@ from pydantic import Field
 
 from posekit.datasets.albedo import has_colors
 from posekit.geometry.se3 import axis_angle_to_matrix, rotation_angle_deg
+from posekit.metrics.symmetry import symmetry_transforms
 from posekit.registration.appearance import ObjectView, TwinScores, object_view, score_poses
 from posekit.registration.twins import ShapeTwins, shape_twins, twin_poses
 from posekit.stages import Models, Refiner, StageParams
@@ -116,6 +119,32 @@ def _knock_out(scores: TwinScores, candidates: list[int]) -> int:
     return best
 
 
+def _undeclared(twins: ShapeTwins, model: ObjectModel) -> ShapeTwins:
+    """``twins`` less those within 2° of one of the model's declared symmetries."""
+    declared = symmetry_transforms(model)[:, :3, :3]  # (S, 3, 3), identity first
+    angle = np.asarray(
+        rotation_angle_deg(
+            np.repeat(twins.transforms[:, None, :3, :3], len(declared), axis=1),
+            np.broadcast_to(declared, (len(twins), *declared.shape)),
+        )
+    )  # (K, S)
+    keep = angle.min(axis=1) > 2.0
+    if keep.all():
+        return twins
+    turns_left = False
+    if twins.axis is not None and twins.roll_step_deg is not None:
+        n_turns = round(360.0 / twins.roll_step_deg) - 1  # the turns come first, then the flipped ones
+        turns_left = bool(keep[:n_turns].any())
+    return replace(
+        twins,
+        transforms=twins.transforms[keep],
+        misfit_m=twins.misfit_m[keep],
+        outliers=twins.outliers[keep],
+        axis=twins.axis if turns_left else None,
+        roll_step_deg=twins.roll_step_deg if turns_left else None,
+    )
+
+
 class TwinVerification(Refiner):
     """Chooses between a pose and its geometric twins by the rendered model colours (retail boxes, cans).
 
@@ -149,13 +178,26 @@ class TwinVerification(Refiner):
 
     requires = frozenset({"depth", "mesh"})
 
+    def __init__(self, params: StageParams | Mapping[str, Any] | None = None, *, seed: int = 0) -> None:
+        super().__init__(params, seed=seed)
+        self._twin_cache: weakref.WeakKeyDictionary[ObjectModel, ShapeTwins] = weakref.WeakKeyDictionary()
+
     def warm_up(self, models: Models) -> None:
         """Every model's twins (a KD-tree query per candidate rotation)."""
         for model in models.values():
             self._twins(model)
 
     def _twins(self, model: ObjectModel) -> ShapeTwins:
-        return shape_twins(model, max_outliers=self.params.max_outliers, roll_steps=self.params.roll_steps)
+        """The model's twins less those its declared symmetries already make equivalent (a noodle
+        cup's turns about its axis, when models_info says the cup is symmetric: BOP scores them alike)."""
+        cached = self._twin_cache.get(model)
+        if cached is not None:
+            return cached
+        twins = shape_twins(model, max_outliers=self.params.max_outliers, roll_steps=self.params.roll_steps)
+        if (model.symmetries_discrete or model.symmetries_continuous) and len(twins):
+            twins = _undeclared(twins, model)
+        self._twin_cache[model] = twins
+        return twins
 
     def refine(self, *, frame: Frame, hypotheses: list[PoseHypothesis], models: Models) -> list[PoseHypothesis]:
         return [self._verify(frame, h, models[h.obj_id]) for h in hypotheses]

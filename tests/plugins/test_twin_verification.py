@@ -91,3 +91,17 @@ def test_a_model_without_twins_passes_through() -> None:
     )
     np.testing.assert_allclose(out.cam_from_obj, inst.cam_from_obj)
     assert out.diagnostics.extra["twin_check"] == {"twins": 0} and not out.diagnostics.extra["ambiguous"]
+
+
+def test_twins_a_declared_symmetry_makes_equivalent_are_not_verified() -> None:
+    frame, models = _frame()
+    inst = next(g for g in frame.gt if models[g.obj_id].name == "soup_can")
+    can = models[inst.obj_id]
+    axis = shape_twins(can, roll_steps=12).axis
+    declared = dataclasses.replace(can, symmetries_continuous=({"axis": axis, "offset": np.zeros(3)},))
+    stage = TwinVerification()
+    twins = stage._twins(declared)
+    assert len(twins) == 12 and twins.axis is None  # only the end-for-end flips are left to check
+    box = models[next(g.obj_id for g in frame.gt if models[g.obj_id].name == "cereal_box")]
+    flips = tuple(shape_twins(box).transforms)
+    assert len(stage._twins(dataclasses.replace(box, symmetries_discrete=flips))) == 0
