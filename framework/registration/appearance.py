@@ -13,7 +13,7 @@ whether the print lines up.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -49,6 +49,9 @@ class TwinScores:
         colours: (B, k, 3) each candidate's rendered colours on the k pixels they all explain
             (most of them when few are common), or None without an appearance score.
         observed: (k, 3) the image's colours there, 0..1, or None.
+        depth_errors: (B, m) each candidate's depth error on the m object pixels any candidate
+            covers, capped at ``delta_m`` (``delta_m`` where it misses), m.
+        rendered_z: (B, m) each candidate's rendered depth there (0: a miss), m.
     """
 
     geometry: np.ndarray
@@ -57,6 +60,22 @@ class TwinScores:
     pixels: np.ndarray
     colours: np.ndarray | None = None
     observed: np.ndarray | None = None
+    depth_errors: np.ndarray | None = None
+    rendered_z: np.ndarray | None = None
+
+    def depth_preference(self, a: int, b: int, min_pixels: int = 10, apart_m: float = 0.0015) -> tuple[float, int]:
+        """How much closer candidate ``a``'s rendered depth lies to the measured depth than ``b``'s,
+        m, on the object's pixels where the two renders differ (by more than ``apart_m``, or one
+        misses): a key or a flap 2-6 mm proud shows there and nowhere else; (0, n) below
+        ``min_pixels`` such pixels."""
+        if self.depth_errors is None or self.rendered_z is None:
+            return 0.0, 0
+        za, zb = self.rendered_z[a], self.rendered_z[b]
+        differ = ((za > 0) != (zb > 0)) | (np.abs(za - zb) > apart_m)
+        n = int(differ.sum())
+        if n < min_pixels:
+            return 0.0, n
+        return float((self.depth_errors[b, differ] - self.depth_errors[a, differ]).mean()), n
 
     def preference(self, a: int, b: int, min_pixels: int = _MIN_PIXELS) -> tuple[float, int]:
         """How much better candidate ``a`` matches the image than ``b`` where the two look different
@@ -184,8 +203,13 @@ def score_poses(view: ObjectView, model: ObjectModel, cam_from_obj: np.ndarray, 
     if both.any():
         residual = np.minimum(np.abs(z[:, both] - depth[both]), delta_m).mean(axis=1)
     if view.rgb is None:
-        return TwinScores(geometry, residual, np.full(len(poses), np.nan), pixels)
-    return _appearance(view.rgb, albedo, explained, geometry, residual, pixels)
+        scores = TwinScores(geometry, residual, np.full(len(poses), np.nan), pixels)
+    else:
+        scores = _appearance(view.rgb, albedo, explained, geometry, residual, pixels)
+    covered = objects & masks.any(axis=0)  # per candidate: its capped depth error, delta_m where it misses
+    rendered = np.where(masks[:, covered], z[:, covered], 0.0)
+    errors = np.where(rendered > 0, np.minimum(np.abs(rendered - depth[covered]), delta_m), delta_m)
+    return replace(scores, depth_errors=errors, rendered_z=rendered)
 
 
 def _appearance(

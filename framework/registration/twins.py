@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import itertools
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -27,7 +27,7 @@ from posekit.lazy import lazy_module
 from posekit.registration.steps import kabsch_batch
 from posekit.types import ObjectModel
 
-__all__ = ["ShapeTwins", "shape_twins", "twin_poses"]
+__all__ = ["ShapeTwins", "shape_twins", "twin_poses", "undeclared_twins"]
 
 spatial = lazy_module("scipy.spatial")
 
@@ -192,3 +192,30 @@ def twin_poses(cam_from_obj: np.ndarray, twins: ShapeTwins) -> np.ndarray:
     """(K + 1, 4, 4) the pose and its twins: ``cam_from_obj`` composed with each self-map."""
     maps = np.concatenate([np.eye(4)[None], twins.transforms])
     return np.asarray(cam_from_obj, dtype=np.float64) @ maps
+
+
+def undeclared_twins(twins: ShapeTwins, model: ObjectModel, *, within_deg: float = 2.0) -> ShapeTwins:
+    """``twins`` less those within ``within_deg`` of one of the model's declared symmetries (its
+    models_info ones: BOP scores such poses alike, so there is nothing to tell apart)."""
+    if not (model.symmetries_discrete or model.symmetries_continuous) or not len(twins):
+        return twins
+    from posekit.metrics.symmetry import symmetry_transforms
+
+    declared = symmetry_transforms(model)[:, :3, :3]  # (S, 3, 3), identity first
+    rot = np.repeat(twins.transforms[:, None, :3, :3], len(declared), axis=1)
+    angle = np.asarray(rotation_angle_deg(rot, np.broadcast_to(declared, rot.shape)))  # (K, S)
+    keep = angle.min(axis=1) > within_deg
+    if keep.all():
+        return twins
+    turns_left = False
+    if twins.axis is not None and twins.roll_step_deg is not None:
+        n_turns = round(360.0 / twins.roll_step_deg) - 1  # the turns come first, then the flipped ones
+        turns_left = bool(keep[:n_turns].any())
+    return replace(
+        twins,
+        transforms=twins.transforms[keep],
+        misfit_m=twins.misfit_m[keep],
+        outliers=twins.outliers[keep],
+        axis=twins.axis if turns_left else None,
+        roll_step_deg=twins.roll_step_deg if turns_left else None,
+    )

@@ -34,9 +34,8 @@ from pydantic import Field
 
 from posekit.datasets.albedo import has_colors
 from posekit.geometry.se3 import axis_angle_to_matrix, rotation_angle_deg
-from posekit.metrics.symmetry import symmetry_transforms
 from posekit.registration.appearance import ObjectView, TwinScores, object_view, score_poses
-from posekit.registration.twins import ShapeTwins, shape_twins, twin_poses
+from posekit.registration.twins import ShapeTwins, shape_twins, twin_poses, undeclared_twins
 from posekit.stages import Models, Refiner, StageParams
 from posekit.types import Frame, ObjectModel, PoseHypothesis
 
@@ -119,32 +118,6 @@ def _knock_out(scores: TwinScores, candidates: list[int]) -> int:
     return best
 
 
-def _undeclared(twins: ShapeTwins, model: ObjectModel) -> ShapeTwins:
-    """``twins`` less those within 2° of one of the model's declared symmetries."""
-    declared = symmetry_transforms(model)[:, :3, :3]  # (S, 3, 3), identity first
-    angle = np.asarray(
-        rotation_angle_deg(
-            np.repeat(twins.transforms[:, None, :3, :3], len(declared), axis=1),
-            np.broadcast_to(declared, (len(twins), *declared.shape)),
-        )
-    )  # (K, S)
-    keep = angle.min(axis=1) > 2.0
-    if keep.all():
-        return twins
-    turns_left = False
-    if twins.axis is not None and twins.roll_step_deg is not None:
-        n_turns = round(360.0 / twins.roll_step_deg) - 1  # the turns come first, then the flipped ones
-        turns_left = bool(keep[:n_turns].any())
-    return replace(
-        twins,
-        transforms=twins.transforms[keep],
-        misfit_m=twins.misfit_m[keep],
-        outliers=twins.outliers[keep],
-        axis=twins.axis if turns_left else None,
-        roll_step_deg=twins.roll_step_deg if turns_left else None,
-    )
-
-
 class TwinVerification(Refiner):
     """Chooses between a pose and its geometric twins by the rendered model colours (retail boxes, cans).
 
@@ -168,6 +141,11 @@ class TwinVerification(Refiner):
         depth_delta_m: float = Field(0.01, gt=0, description="depth agreement of an explained pixel, m")
         geometry_margin: float = Field(
             0.03, ge=0, le=1, description="twins explaining this much less of the object's pixels are ruled out"
+        )
+        depth_margin_m: float = Field(
+            0.0003,
+            ge=0,
+            description="twins whose depth, where their renders differ, fits this much better on average win, m",
         )
         appearance_margin: float = Field(
             0.1, ge=0, le=2, description="twins whose correlations differ less where they look different are alike"
@@ -194,8 +172,7 @@ class TwinVerification(Refiner):
         if cached is not None:
             return cached
         twins = shape_twins(model, max_outliers=self.params.max_outliers, roll_steps=self.params.roll_steps)
-        if (model.symmetries_discrete or model.symmetries_continuous) and len(twins):
-            twins = _undeclared(twins, model)
+        twins = undeclared_twins(twins, model)
         self._twin_cache[model] = twins
         return twins
 
@@ -218,7 +195,8 @@ class TwinVerification(Refiner):
         fits = scores.geometry >= scores.geometry[0] - p.geometry_margin  # as good as the estimate in depth
         info: dict[str, Any] = {"twins": len(twins)}
         if scores.colours is None or not np.isfinite(scores.appearance[fits]).any():
-            return self._undecided(frame, hyp, model, poses, scores, fits, info)
+            full = scores if coarse is view else self._score(view, model, poses)
+            return self._undecided(frame, hyp, model, poses, full, fits, info)
         order = [int(b) for b in np.argsort(-np.nan_to_num(scores.appearance, nan=-np.inf)) if fits[b]]
         groups = _groups(order, poses, twins, p.far_deg, p.max_rivals)
         if p.align:
@@ -231,10 +209,12 @@ class TwinVerification(Refiner):
         # twins the print cannot tell from the winner (too few differing pixels, or too small a margin)
         prefs = {k: final.preference(best, k) for k in ok if k != best}
         alike = [k for k, (pref, n) in prefs.items() if n < _MIN_DIFFERING_PX or pref < p.appearance_margin]
-        if alike:  # among those, the depth decides: the best fit, then the smallest misfit (a key)
-            group = [best, *alike]
-            top = max(final.geometry[k] for k in group)
-            best = min((k for k in group if final.geometry[k] >= top - 0.01), key=lambda k: final.residual_m[k])
+        # the depth compares the exact twins of the estimate, before alignment moved them: they share
+        # its fit but where their renders differ (a key, a flap)
+        exact = self._score(view, model, poses[groups])
+        for k in alike:
+            if exact.depth_preference(k, best)[0] > 0:
+                best = k
         info.update(
             switched=bool(rotation_angle_deg(aligned[best, :3, :3], poses[0, :3, :3]) > p.far_deg),
             geometry=round(float(final.geometry[best]), 4),
@@ -244,17 +224,23 @@ class TwinVerification(Refiner):
         if not rivals:
             return self._annotate(hyp, aligned[best], info, ambiguous=False)
         prefs = {k: final.preference(best, k) for k in rivals}
-        rival = min(rivals, key=lambda k: prefs[k][0] if prefs[k][1] >= _MIN_DIFFERING_PX else -np.inf)
-        margin, n_px = prefs[rival]
-        info["margin"] = round(float(margin), 4)
-        if n_px >= _MIN_DIFFERING_PX and margin >= p.appearance_margin:
+        unsettled = [k for k in rivals if not self._settled(exact, best, k, prefs[k])]
+        info["margin"] = round(float(min(pref for pref, _ in prefs.values())), 4)
+        if not unsettled:
             return self._annotate(hyp, aligned[best], info, ambiguous=False)
+        rival = min(unsettled, key=lambda k: prefs[k][0])
         twin = self._twin_record(aligned[rival], aligned[best], final.geometry[rival])
-        twin["residual_mm"] = round(1e3 * float(final.residual_m[rival]), 3)
-        info["residual_mm"] = round(1e3 * float(final.residual_m[best]), 3)
-        why = "colours alike" if n_px >= _MIN_DIFFERING_PX else "print unseen"
+        why = "colours alike" if prefs[rival][1] >= _MIN_DIFFERING_PX else "print unseen"
         self.diagnose("ambiguous twin", obj_id=hyp.obj_id, why=why, angle_deg=twin["angle_deg"])
         return self._annotate(hyp, aligned[best], {**info, "why": why}, ambiguous=True, twin=twin)
+
+    def _settled(self, exact: TwinScores, best: int, rival: int, colour: tuple[float, int]) -> bool:
+        """Whether the print (``colour``: preference and differing pixels) or the depth where their
+        renders differ (``exact``: the scores of the unaligned twins) tells ``best`` from ``rival``."""
+        pref, n_px = colour
+        if n_px >= _MIN_DIFFERING_PX and pref >= self.params.appearance_margin:
+            return True
+        return exact.depth_preference(best, rival)[0] >= self.params.depth_margin_m
 
     def _undecided(
         self,
@@ -266,18 +252,30 @@ class TwinVerification(Refiner):
         fits: np.ndarray,
         info: dict[str, Any],
     ) -> PoseHypothesis:
-        """No colour to decide by: the estimate stays, flagged when a far twin fits the depth as well."""
+        """No colour to decide by: the depth decides where the twins' renders differ (a key); the pose
+        is flagged when a far twin is not settled so."""
         rotations = poses[:, :3, :3]
         angle = np.asarray(rotation_angle_deg(rotations, np.broadcast_to(rotations[0], rotations.shape)))
-        rivals = np.flatnonzero(fits & (angle > self.params.far_deg))
-        info.update(switched=False, geometry=round(float(scores.geometry[0]), 4), appearance=None)
-        if not len(rivals):
-            return self._annotate(hyp, poses[0], info, ambiguous=False)
-        rival = int(rivals[np.argmax(scores.geometry[rivals])])
+        candidates = [int(b) for b in np.flatnonzero(fits)]
+        best = 0
+        for k in candidates[1:]:  # the depth where two renders differ decides (a key, a flap)
+            if scores.depth_preference(k, best)[0] >= self.params.depth_margin_m:
+                best = k
+        info.update(
+            switched=bool(angle[best] > self.params.far_deg),
+            geometry=round(float(scores.geometry[best]), 4),
+            appearance=None,
+        )
+        far = np.asarray(rotation_angle_deg(rotations, np.broadcast_to(rotations[best], rotations.shape)))
+        rivals = [k for k in candidates if far[k] > self.params.far_deg]
+        unsettled = [k for k in rivals if scores.depth_preference(best, k)[0] < self.params.depth_margin_m]
+        if not unsettled:
+            return self._annotate(hyp, poses[best], info, ambiguous=False)
+        rival = max(unsettled, key=lambda k: scores.geometry[k])
         why = "no colours" if not has_colors(model) else ("no RGB image" if frame.rgb is None else "print unseen")
-        twin = self._twin_record(poses[rival], poses[0], scores.geometry[rival])
+        twin = self._twin_record(poses[rival], poses[best], scores.geometry[rival])
         self.diagnose("ambiguous twin", obj_id=hyp.obj_id, why=why, angle_deg=twin["angle_deg"])
-        return self._annotate(hyp, poses[0], {**info, "why": why}, ambiguous=True, twin=twin)
+        return self._annotate(hyp, poses[best], {**info, "why": why}, ambiguous=True, twin=twin)
 
     def _align(
         self, view: ObjectView, coarse: ObjectView, model: ObjectModel, twins: ShapeTwins, pose: np.ndarray
