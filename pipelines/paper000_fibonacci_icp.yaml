@@ -5,7 +5,9 @@ description: >
   (eq. 4-5, N = 24, run when e > 1e-6) around the multi-scale projective point-to-plane ICP,
   principal-axis grasp; depth-cluster detector.
   The starts sit behind the detection mask's 3-D centroid (posekit's start_position: mask_centroid;
-  the box-centre position is 5-15 cm off for tools and boxes, beyond the ICP's basin).
+  the box-centre position is 5-15 cm off for tools and boxes, beyond the ICP's basin), and the start set
+  is turned so that one start lays an elongated model's long axis along the mask's 3-D principal axis
+  (posekit's lattice: mask_axis; the lattice's spread is the paper's).
   Then the pose or one of its geometric twins (a box turned 180°, a can about its axis) is chosen
   by the model's print against the image (posekit's twin verification; without colours it flags
   the ambiguity).
@@ -13,6 +15,7 @@ nodes:
   detect: {uses: detectors.depth_clusters}
   init:   {uses: estimators.bbox_center, inputs: [detect]}
   refine: {uses: refiners.multistart_icp, inputs: [init], params: {base: refiners.projective_icp, starts: fibonacci, n: 24,
-                  start_position: mask_centroid, centroid_push: 0.25}}
+                  start_position: mask_centroid, centroid_push: 0.25,
+                  lattice: mask_axis}}
   verify: {uses: refiners.twin_verification, inputs: [refine]}
   grasp:  {uses: graspers.principal_axis, inputs: [verify], params: {max_width_m: 0.12}}

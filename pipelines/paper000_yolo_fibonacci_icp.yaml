@@ -6,11 +6,15 @@ description: >
   initialisation (eq. 2), Fibonacci multi-start (eq. 4-5, N = 24, run when e > 1e-6) around the
   multi-scale projective point-to-plane ICP, principal-axis grasp.
   The starts sit behind the detection mask's 3-D centroid when the detector gives masks
-  (posekit's start_position: mask_centroid), else at the box-centre position.
+  (posekit's start_position: mask_centroid), else at the box-centre position; the start set is
+  turned so that one start lays an elongated model's long axis along the mask's 3-D principal axis
+  (posekit's lattice: mask_axis). Then the pose or one of its geometric twins is chosen by the
+  model's print against the image (posekit's twin verification).
 nodes:
   detect: {uses: detectors.yolo_onnx, params: {model_path: models/retail-fallen/detector}}
   init:   {uses: estimators.bbox_center, inputs: [detect]}
   refine: {uses: refiners.multistart_icp, inputs: [init], params: {base: refiners.projective_icp, starts: fibonacci, n: 24,
-                  start_position: mask_centroid, centroid_push: 0.25}}
+                  start_position: mask_centroid, centroid_push: 0.25,
+                  lattice: mask_axis}}
   verify: {uses: refiners.twin_verification, inputs: [refine]}
   grasp:  {uses: graspers.principal_axis, inputs: [verify], params: {max_width_m: 0.12}}

@@ -16,8 +16,10 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from posekit.errors import ConfigError, InputError
+from posekit.geometry.planes import point_directions
 from posekit.geometry.se3 import random_rotations
 from posekit.geometry.sphere import fibonacci_sphere, rotations_from_directions
+from posekit.geometry.surface import surface_principal_axes
 from posekit.registration import (
     IcpBatchResult,
     ModelSampleCache,
@@ -121,6 +123,11 @@ class MultiStartParams(StageParams):
         0.5, ge=0, le=2, description="mask_centroid: the centre lies this × the half depth extent behind the centroid"
     )
     include_initial: bool = Field(True, description="the single-start result competes with the starts")
+    lattice: Literal["fixed", "mask_axis", "mask_long_axis"] = Field(
+        "fixed",
+        description="the start set's orientation: as generated (paper 000); turned so that one start lays an "
+        "elongated model's long axis along the mask's 3-D principal axis; and its directions point the long axis",
+    )
     speculative: bool = Field(
         True, description="run the single start in the same batch as the starts (projective base; the same results)"
     )
@@ -199,6 +206,36 @@ def centroid_start_poses(
     out[:, :3, 3] = centres - rotations @ model.center
     out[:, 3, 3] = 1.0
     return out
+
+
+#: A model is elongated (a tool, a bottle) when its largest principal variance is this × the next one.
+_ELONGATED = 2.0
+
+
+def elongated_axis(model: ObjectModel) -> np.ndarray | None:
+    """(3,) the model's long principal axis (object frame) when it is elongated, else None."""
+    axes, variances = surface_principal_axes(model.vertices, model.faces)
+    return axes[0] if variances[0] >= _ELONGATED * variances[1] else None
+
+
+def mask_axis_lattice(rotations: np.ndarray, model: ObjectModel, frame: Frame, mask: np.ndarray | None) -> np.ndarray:
+    """``rotations`` (S, 3, 3) turned as a set so that the first lays the model's long axis along the
+    3-D principal axis of the mask's points: the lattice's spread is the paper's, its orientation
+    follows the data. Unchanged for a model that is not elongated, or without a mask with depth."""
+    long_axis = elongated_axis(model)
+    if mask is None or frame.depth is None or long_axis is None:
+        return rotations
+    rows, cols = np.nonzero(mask & (frame.depth > 0))
+    if len(rows) < 50:
+        return rotations
+    k = frame.intrinsics
+    z = frame.depth[rows, cols].astype(np.float64)
+    pts = np.stack([(cols - k.cx) / k.fx * z, (rows - k.cy) / k.fy * z, z], axis=1)
+    seen = point_directions(pts)[0]  # (3,) camera frame, sign arbitrary
+    first = rotations[0] @ long_axis
+    target = seen if float(seen @ first) >= 0 else -seen
+    turn = rotations_from_directions(target[None], 1, axis=first)[0]  # the smallest turn: long axis -> target
+    return turn @ rotations
 
 
 def _passing(error: np.ndarray, inlier_ratio: np.ndarray, min_inlier_fraction: float, relative: float) -> np.ndarray:
@@ -314,7 +351,16 @@ class MultiStartICP(Refiner):
 
     def _starts(self, frame: Frame, hyp: PoseHypothesis, model: ObjectModel, index: int) -> np.ndarray:
         """(S, 4, 4) start poses of hypothesis ``index``."""
-        return self.place_starts(frame, hyp, model, self.start_rotations(model, frame, index, hyp.cam_from_obj[:3, :3]))
+        p: MultiStartParams = self.params  # type: ignore[assignment]
+        rotations = self.start_rotations(model, frame, index, hyp.cam_from_obj[:3, :3])
+        if p.lattice != "fixed" and p.starts != "flips":
+            long_axis = elongated_axis(model)
+            pointing = p.lattice == "mask_long_axis" and p.starts == "fibonacci" and not model.symmetries_continuous
+            if long_axis is not None and pointing:  # each direction's rolls turn about the long axis
+                rng = np.random.default_rng(self.seed)
+                rotations = fibonacci_rotations(p.n, p.roll_samples, axis=long_axis, rng=rng)
+            rotations = mask_axis_lattice(rotations, model, frame, detection_mask(hyp, True))
+        return self.place_starts(frame, hyp, model, rotations)
 
     def scene_for(
         self, frame: Frame, model: ObjectModel, hyp: PoseHypothesis, starts: np.ndarray
