@@ -125,8 +125,8 @@ class MultiStartParams(StageParams):
     include_initial: bool = Field(True, description="the single-start result competes with the starts")
     lattice: Literal["fixed", "mask_axis", "mask_long_axis"] = Field(
         "fixed",
-        description="the start set's orientation: as generated (paper 000); turned so that one start lays an "
-        "elongated model's long axis along the mask's 3-D principal axis; and its directions point the long axis",
+        description="start set as generated (paper 000), turned to lay a long model's axis along the mask's "
+        "(mask_axis), or pointing it",
     )
     speculative: bool = Field(
         True, description="run the single start in the same batch as the starts (projective base; the same results)"
