@@ -133,21 +133,15 @@ def _cut_bridges(keep: np.ndarray, radius_px: int) -> tuple[int, np.ndarray, np.
 
 
 def _label_stats(labels: np.ndarray, n: int) -> np.ndarray:
-    """(n, 5) ``cv2.connectedComponentsWithStats``-style stats (x, y, w, h, area) of labels 0..n − 1."""
-    area = np.bincount(labels.ravel(), minlength=n)
-    ys, xs = np.nonzero(labels)
-    lab = labels[ys, xs]
-    x0, y0 = np.full(n, labels.shape[1]), np.full(n, labels.shape[0])
-    x1, y1 = np.full(n, -1), np.full(n, -1)
-    np.minimum.at(x0, lab, xs)
-    np.minimum.at(y0, lab, ys)
-    np.maximum.at(x1, lab, xs)
-    np.maximum.at(y1, lab, ys)
+    """(n, 5) ``cv2.connectedComponentsWithStats``-style stats (x, y, w, h, area) of labels 0..n − 1
+    (each label's box from ``ndimage.find_objects``: one pass over the image)."""
     stats = np.zeros((n, 5), dtype=np.int64)
-    stats[:, 0], stats[:, 1] = np.minimum(x0, x1), np.minimum(y0, y1)
-    stats[:, 2], stats[:, 3] = np.maximum(x1 - x0 + 1, 0), np.maximum(y1 - y0 + 1, 0)
-    stats[:, 4] = area
-    stats[0] = [0, 0, labels.shape[1], labels.shape[0], area[0]]
+    stats[:, 4] = np.bincount(labels.ravel(), minlength=n)[:n]
+    for k, box in enumerate(ndimage.find_objects(labels, max_label=n - 1), start=1):  # per label, not pixel
+        if box is not None:
+            rows, cols = box
+            stats[k, :4] = [cols.start, rows.start, cols.stop - cols.start, rows.stop - rows.start]
+    stats[0, :4] = [0, 0, labels.shape[1], labels.shape[0]]
     return stats
 
 
