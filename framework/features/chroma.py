@@ -7,7 +7,7 @@ grid over [0, 1]², so a colour on a bin border is not split by noise. Pixels da
 histogram holds its dark faces (albedo below ``DARK_ALBEDO``: black plastic renders below the
 threshold), so a black tool matches a dark region and a red carton in deep shadow matches little.
 A model's histogram weighs each
-face's mean vertex colour by the face's area, so a label's share does not depend on tessellation.
+face's colour by the face's area, so a label's share does not depend on tessellation.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import weakref
 
 import numpy as np
 
+from posekit.datasets.albedo import has_colors, surface_rgb
 from posekit.types import ObjectModel
 
 __all__ = ["BINS", "N_BINS", "chroma_bins", "histogram_overlap", "model_chroma_histogram", "region_chroma_histogram"]
@@ -72,14 +73,16 @@ def region_chroma_histogram(rgb: np.ndarray, labels: np.ndarray | None = None, n
 
 def model_chroma_histogram(model: ObjectModel) -> np.ndarray | None:
     """(N_BINS,) normalised, area-weighted chromaticity histogram of a model's surface (its dark faces
-    in the dark bin), or None without colours."""
-    if model.vertex_colors is None:
+    in the dark bin): each face's colour at its centre (vertex colours or texture,
+    :func:`~posekit.datasets.albedo.surface_rgb`), or None without colours."""
+    if not has_colors(model):
         return None
     cached = _MODEL_HIST.get(model)
     if cached is None:
         tri = model.vertices[model.faces]
         area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-        face_rgb = model.vertex_colors[model.faces].astype(np.float64).mean(axis=1)
+        centre = np.full((len(model.faces), 3), 1.0 / 3.0)
+        face_rgb = surface_rgb(model, np.arange(len(model.faces)), centre)
         idx, wts, _ = chroma_bins(face_rgb, min_brightness=DARK_ALBEDO)
         counts = np.bincount(idx.ravel(), weights=(wts * area[:, None]).ravel(), minlength=N_BINS)
         cached = counts / max(float(counts.sum()), 1e-300)
@@ -87,10 +90,13 @@ def model_chroma_histogram(model: ObjectModel) -> np.ndarray | None:
     return cached
 
 
-def histogram_overlap(counts: np.ndarray, model_hist: np.ndarray) -> float:
+def histogram_overlap(counts: np.ndarray, model_hist: np.ndarray) -> float | np.ndarray:
     """Histogram intersection Σ min(p, q) of a region's counts (N_BINS,) (normalised here) and a model's
-    histogram: 1 when the region's colours are the model's in the same shares, 0 when none are."""
+    histogram (N_BINS,), or each of several (V, N_BINS) (one per rendered view): 1 when the region's
+    colours are the model's in the same shares, 0 when none are."""
     total = float(counts.sum())
+    hist = np.asarray(model_hist)
     if total <= 0:
-        return 0.0
-    return float(np.minimum(counts / total, model_hist).sum())
+        return 0.0 if hist.ndim == 1 else np.zeros(len(hist))
+    overlap = np.minimum(counts / total, hist).sum(axis=-1)
+    return float(overlap) if hist.ndim == 1 else overlap

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from posekit.datasets.albedo import render_albedo
+from posekit.datasets.albedo import has_colors, render_albedo
 from posekit.features.chroma import DARK_ALBEDO, N_BINS, chroma_bins
 from posekit.geometry.camera import depth_to_point_map
 from posekit.geometry.planes import oriented_extents
@@ -78,7 +78,7 @@ def model_views(
         mask = out.instance == 0
         points = depth_to_point_map(out.depth.astype(np.float32), intr)
         extents.append(oriented_extents(points[mask]))
-        if model.vertex_colors is not None or model.texture is not None:
+        if has_colors(model):
             rgb, seen = render_albedo(model, cam_from_obj, intr, renderer=renderer)
             idx, wts, _ = chroma_bins(rgb[seen], min_brightness=DARK_ALBEDO)
             counts = np.bincount(idx.ravel(), weights=wts.ravel(), minlength=N_BINS)

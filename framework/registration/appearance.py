@@ -41,8 +41,6 @@ class TwinScores:
 
     Attributes:
         geometry: explained minus contradicted share of the object's pixels with depth, −1..1.
-        residual_m: mean depth misfit (capped at ``delta_m``) over the object's pixels every
-            candidate covers, m.
         appearance: colour correlation over the explained pixels, −1..1; nan without colours,
             without an RGB image or with fewer than 30 explained pixels.
         pixels: explained pixels per candidate.
@@ -55,7 +53,6 @@ class TwinScores:
     """
 
     geometry: np.ndarray
-    residual_m: np.ndarray
     appearance: np.ndarray
     pixels: np.ndarray
     colours: np.ndarray | None = None
@@ -196,16 +193,10 @@ def score_poses(view: ObjectView, model: ObjectModel, cam_from_obj: np.ndarray, 
     contradicted = seen & (depth > z + delta_m)
     pixels = explained.sum(axis=(1, 2))
     geometry = (pixels - contradicted.sum(axis=(1, 2))) / n_objects
-    # the depth misfit over the pixels every candidate covers (a key 4 mm proud of a lid, well inside
-    # delta_m, still shows here)
-    both = seen.all(axis=0)
-    residual = np.zeros(len(poses))
-    if both.any():
-        residual = np.minimum(np.abs(z[:, both] - depth[both]), delta_m).mean(axis=1)
     if view.rgb is None:
-        scores = TwinScores(geometry, residual, np.full(len(poses), np.nan), pixels)
+        scores = TwinScores(geometry, np.full(len(poses), np.nan), pixels)
     else:
-        scores = _appearance(view.rgb, albedo, explained, geometry, residual, pixels)
+        scores = _appearance(view.rgb, albedo, explained, geometry, pixels)
     covered = objects & masks.any(axis=0)  # per candidate: its capped depth error, delta_m where it misses
     rendered = np.where(masks[:, covered], z[:, covered], 0.0)
     errors = np.where(rendered > 0, np.minimum(np.abs(rendered - depth[covered]), delta_m), delta_m)
@@ -217,7 +208,6 @@ def _appearance(
     albedo: np.ndarray,
     explained: np.ndarray,
     geometry: np.ndarray,
-    residual: np.ndarray,
     pixels: np.ndarray,
 ) -> TwinScores:
     """The scores with each candidate's weighted colour correlation: its albedo (B, h, w, 3) against
@@ -228,7 +218,7 @@ def _appearance(
     if common.sum() < _MIN_PIXELS:
         common = explained.sum(axis=0) * 2 >= len(albedo)  # pixels most candidates explain
     if common.sum() < _MIN_PIXELS:
-        return TwinScores(geometry, residual, out, pixels)
+        return TwinScores(geometry, out, pixels)
     colours = albedo[:, common]  # (B, k, 3)
     weight = colours.std(axis=0).mean(axis=1) if len(albedo) > 1 else np.ones(colours.shape[1])
     if weight.sum() <= 1e-9:  # every candidate looks the same: nothing to tell them apart by
@@ -236,7 +226,7 @@ def _appearance(
     observed = rgb[common]
     scored = pixels >= _MIN_PIXELS
     out[scored] = _pooled_ncc(observed, colours[scored], weight)
-    return TwinScores(geometry, residual, out, pixels, colours, observed)
+    return TwinScores(geometry, out, pixels, colours, observed)
 
 
 def _pooled_ncc(observed: np.ndarray, rendered: np.ndarray, weight: np.ndarray) -> np.ndarray:

@@ -48,7 +48,6 @@ class ShapeTwins:
         transforms: (K, 4, 4) object-frame rigid maps of the shape onto itself (no identity): the
             candidate rotations about the centre, each refined by a few steps of point-to-point
             ICP of the samples onto themselves (a can's key tilts its principal axes by degrees).
-        misfit_m: (K,) mean point-to-surface distance of the mapped samples, m.
         outliers: (K,) share of the mapped samples off the surface.
         axis: (3,) unit axis of revolution (a can's) in the object frame, or None.
         roll_step_deg: the step of the turns about ``axis`` among ``rotations`` (None without an axis).
@@ -56,7 +55,6 @@ class ShapeTwins:
 
     centre: np.ndarray
     transforms: np.ndarray
-    misfit_m: np.ndarray
     outliers: np.ndarray
     axis: np.ndarray | None
     roll_step_deg: float | None
@@ -85,11 +83,11 @@ def _about(rotations: np.ndarray, centre: np.ndarray) -> np.ndarray:
     return out
 
 
-def _misfit(
+def _off_surface(
     points: np.ndarray, normals: np.ndarray, tree: Any, transforms: np.ndarray, gap_m: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per map (K,): the share of moved samples off the surface (none of the 4 nearest samples has
-    its plane within ``gap_m`` and its normal within 45°) and the mean point-to-plane distance, m."""
+) -> np.ndarray:
+    """(K,) per map, the share of moved samples off the surface: none of their 4 nearest samples has
+    its plane within ``gap_m`` and its normal within 45°."""
     rot = transforms[:, :3, :3]
     moved = points[None] @ rot.transpose(0, 2, 1) + transforms[:, None, :3, 3]  # (K, N, 3)
     turned = normals[None] @ rot.transpose(0, 2, 1)
@@ -100,9 +98,7 @@ def _misfit(
     )
     facing = np.einsum("knc,knjc->knj", turned, normals[idx]) > np.cos(np.pi / 4)
     on = (gaps <= gap_m) & facing  # (K, N, 4)
-    gap = np.where(on, gaps, np.inf).min(axis=2)
-    off = ~on.any(axis=2)
-    return off.mean(axis=1), np.where(off, gaps.min(axis=2), gap).mean(axis=1)
+    return (~on.any(axis=2)).mean(axis=1)
 
 
 def _distinct(transforms: np.ndarray, outliers: np.ndarray, min_deg: float = 10.0) -> np.ndarray:
@@ -165,7 +161,7 @@ def shape_twins(
         if rel[same] > _SAME_VARIANCE:
             continue
         turn = _about(axis_angle_to_matrix(axes[distinct] * (2 * np.pi / roll_steps))[None], centre)
-        if _misfit(points, normals, tree, turn, gap)[0][0] <= max_outliers:
+        if _off_surface(points, normals, tree, turn, gap)[0] <= max_outliers:
             axis, step, perpendicular = axes[distinct], 360.0 / roll_steps, axes[other]
             break
     if axis is not None:  # the turns about the axis are exact; the end-for-end flip is refined
@@ -181,9 +177,9 @@ def shape_twins(
         # near-equal variances (a 97 × 82 mm can face) leave the axes unstable: a key tilts them by
         # degrees, so every candidate is refined (on a third of the samples) before it is judged
         candidates = _refine(points[::3], spatial.cKDTree(points[::3]), rough)
-    outliers, misfit = _misfit(points, normals, tree, candidates, gap)
+    outliers = _off_surface(points, normals, tree, candidates, gap)
     keep = (outliers <= max_outliers) & _distinct(candidates, outliers)
-    twins = ShapeTwins(centre, candidates[keep], misfit[keep], outliers[keep], axis, step)
+    twins = ShapeTwins(centre, candidates[keep], outliers[keep], axis, step)
     per_model[key] = twins
     return twins
 
@@ -214,7 +210,6 @@ def undeclared_twins(twins: ShapeTwins, model: ObjectModel, *, within_deg: float
     return replace(
         twins,
         transforms=twins.transforms[keep],
-        misfit_m=twins.misfit_m[keep],
         outliers=twins.outliers[keep],
         axis=twins.axis if turns_left else None,
         roll_step_deg=twins.roll_step_deg if turns_left else None,

@@ -211,10 +211,10 @@ class DepthClusterDetector(Detector):
     def warm_up(self, models: Models) -> None:
         """Render every model's views and colour histograms now (~0.2–1.5 s a model), not on the first frame."""
         for model in models.values():
-            if self.params.use_color:
-                model_chroma_histogram(model)
             if self.params.use_views:
                 model_views(model)
+            elif self.params.use_color:
+                model_chroma_histogram(model)
 
     def detect(self, *, frame: Frame, models: Models) -> list[Detection]:
         p = self.params
@@ -308,10 +308,10 @@ class DepthClusterDetector(Detector):
         against its best-matching rendered view (``use_views``), or its box sizes and whole-surface
         histogram."""
         p = self.params
-        hist = model_chroma_histogram(model) if counts is not None else None
         if not p.use_views:
             size = size_cost(extents, model.bbox_size, p.oversize_weight, p.depth_weight, p.size_slack_m)
-            return size, (np.nan if hist is None else histogram_overlap(counts, hist))  # type: ignore[arg-type]
+            hist = model_chroma_histogram(model) if counts is not None else None
+            return size, (np.nan if counts is None or hist is None else float(histogram_overlap(counts, hist)))
         views = model_views(model)
         diff = extents[None, :] - views.extents  # (V, 3): both sorted, largest first
         scale = np.maximum(views.extents, _MIN_VIEW_EXTENT_M)
@@ -319,7 +319,7 @@ class DepthClusterDetector(Detector):
         size_v = rel[:, 0] + rel[:, 1] + p.depth_weight * rel[:, 2]
         overlap_v = np.full(len(size_v), np.nan)
         if counts is not None and views.hist is not None:
-            overlap_v = np.minimum(counts[None, :] / counts.sum(), views.hist).sum(axis=1)
+            overlap_v = np.asarray(histogram_overlap(counts, views.hist))
         v = int(np.argmin(size_v + p.color_weight * (1.0 - np.nan_to_num(overlap_v, nan=1.0))))
         return float(size_v[v]), float(overlap_v[v])
 

@@ -51,7 +51,7 @@ def test_a_pose_in_front_of_the_surface_is_contradicted() -> None:
     view = object_view(frame, model, inst.cam_from_obj, inst.mask_visib)
     scores = score_poses(view, model, np.stack([inst.cam_from_obj, near]))
     assert scores.geometry[0] > 0.9 and scores.geometry[1] < 0.0
-    assert scores.residual_m[1] > scores.residual_m[0]
+    assert scores.depth_preference(0, 1)[0] > 0.003  # where the two differ, the true one lies mm closer
 
 
 def test_a_halved_view_sees_every_second_pixel() -> None:

@@ -15,8 +15,8 @@ import numpy as np
 
 from posekit.datasets.objects.grocery import GROCERY
 from posekit.datasets.synth.composer import _centroid, _lights, _static_frame, _wall, _world_from_base
-from posekit.datasets.synth.scene import Placement, PoseWeights, Scenario, SceneContext, SceneLayout, Support, Surface
-from posekit.datasets.synth.touching import place_touching
+from posekit.datasets.synth.scene import PoseWeights, Scenario, SceneContext, SceneLayout, Support, Surface
+from posekit.datasets.synth.touching import place_group
 from posekit.types import ObjectModel
 
 _TABLE_HALF = (0.45, 0.60)  # half depth (x) and half width (y) of the table top, m
@@ -80,15 +80,9 @@ def _build_cluttered(ctx: SceneContext, rng: np.random.Generator) -> SceneLayout
             seed=seed,
         ),
     ]
-    items: list[tuple[str | None, ObjectModel, bool]] = [(None, m, True) for m in ctx.instances]
-    items.insert(int(rng.integers(len(items) + 1)), ("pitcher", _pitcher(), False))
-    placed: list[Placement] = []
-    hulls: list[np.ndarray] = []
-    for name, model, annotated in items:
-        got = place_touching(model, rng, hulls, _POSES, half_xy=_TABLE_HALF, label=name or "", annotated=annotated)
-        if got is not None:
-            placed.append(got[0])
-            hulls.append(got[1])
+    items: list[tuple[ObjectModel, str, bool]] = [(m, "", True) for m in ctx.instances]
+    items.insert(int(rng.integers(len(items) + 1)), (_pitcher(), "pitcher", False))
+    placed = place_group(items, rng, _POSES, half_xy=_TABLE_HALF)
     for item in placed:  # rest on the cloth: lift by its height under the object's centre
         xy = item.world_from_obj[None, :2, 3]
         item.world_from_obj[2, 3] += float(_cloth_height(xy, phase, direction)[0])

@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from posekit.datasets.synth.composer import _box_surface, _centroid, _lights, _static_frame, _wall, _world_from_base
-from posekit.datasets.synth.scene import Placement, PoseWeights, Scenario, SceneContext, SceneLayout, Support, Surface
-from posekit.datasets.synth.touching import place_touching
+from posekit.datasets.synth.scene import PoseWeights, Scenario, SceneContext, SceneLayout, Support, Surface
+from posekit.datasets.synth.touching import place_group
 
 _TABLE_HALF = (0.35, 0.50)  # half depth (x) and half width (y) of the table top, m
 _RISER_X0, _RISER_X1, _RISER_Z = 0.10, 0.34, 0.22  # the display shelf on the table's back: x span, top height, m
@@ -40,23 +40,6 @@ def _surfaces(rng: np.random.Generator, seed: int) -> list[Surface]:
     ]
 
 
-def _group(
-    models: list, rng: np.random.Generator, weights: PoseWeights, centre: tuple[float, float],
-    half: tuple[float, float], height: float, label: str,
-) -> list[Placement]:  # fmt: skip
-    """The models placed in one touching group on a support (those that find no spot are left out)."""
-    placed: list[Placement] = []
-    hulls: list[np.ndarray] = []
-    for model in models:
-        got = place_touching(
-            model, rng, hulls, weights, centre_xy=centre, half_xy=half, height=height, label=label, margin=0.02
-        )
-        if got is not None:
-            placed.append(got[0])
-            hulls.append(got[1])
-    return placed
-
-
 def _build_retail_boxes(ctx: SceneContext, rng: np.random.Generator) -> SceneLayout:
     """About a third of the objects on the shelf (standing side by side), the rest on the table in front."""
     seed = int(rng.integers(1 << 30))
@@ -65,9 +48,11 @@ def _build_retail_boxes(ctx: SceneContext, rng: np.random.Generator) -> SceneLay
     n_shelf = round(len(models) / 3)
     shelf_centre = ((_RISER_X0 + _RISER_X1) / 2, float(rng.uniform(-0.1, 0.1)))
     shelf_half = ((_RISER_X1 - _RISER_X0) / 2, 0.45)
-    placed = _group(models[:n_shelf], rng, _SHELF_POSES, shelf_centre, shelf_half, _RISER_Z, "on_shelf")
+    shelf = {"centre_xy": shelf_centre, "half_xy": shelf_half, "height": _RISER_Z, "margin": 0.02}
+    placed = place_group([(m, "on_shelf", True) for m in models[:n_shelf]], rng, _SHELF_POSES, **shelf)
     table_centre, table_half = (-0.13, 0.0), (_RISER_X0 + 0.13 - 0.01, 0.45)  # in front of the shelf
-    placed += _group(models[n_shelf:], rng, _TABLE_POSES, table_centre, table_half, 0.0, "on_table")
+    table = {"centre_xy": table_centre, "half_xy": table_half, "margin": 0.02}
+    placed += place_group([(m, "on_table", True) for m in models[n_shelf:]], rng, _TABLE_POSES, **table)
     lights, ambient = _lights(rng, key_elevation_deg=(45, 80))
     supports = [Support("table", table_centre, (0.15, 0.35)), Support("shelf", shelf_centre, (0.1, 0.35), _RISER_Z)]
     return SceneLayout(

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -16,7 +17,7 @@ from posekit.datasets.synth.resting import _hull_xy, footprint_circles
 from posekit.datasets.synth.scene import Placement, PoseWeights
 from posekit.types import ObjectModel
 
-__all__ = ["place_touching", "polygons_overlap"]
+__all__ = ["place_group", "place_touching", "polygons_overlap"]
 
 
 def polygons_overlap(a: np.ndarray, b: np.ndarray, gap: float) -> bool:
@@ -81,3 +82,18 @@ def place_touching(
         circles = footprint_circles((model.vertices @ pose[:3, :3].T)[:, :2]) + np.array([*origin, 0.0])
         return Placement(model, world, annotated=annotated, circles=circles, label=label), moved
     return None
+
+
+def place_group(
+    items: Sequence[tuple[ObjectModel, str, bool]], rng: np.random.Generator, weights: PoseWeights, **region: Any
+) -> list[Placement]:
+    """``(model, label, annotated)`` items placed in turn as one touching group (:func:`place_touching`
+    with ``region``'s keywords); those that find no spot are left out."""
+    placed: list[Placement] = []
+    hulls: list[np.ndarray] = []
+    for model, label, annotated in items:
+        got = place_touching(model, rng, hulls, weights, label=label, annotated=annotated, **region)
+        if got is not None:
+            placed.append(got[0])
+            hulls.append(got[1])
+    return placed
