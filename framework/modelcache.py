@@ -23,7 +23,7 @@ import numpy as np
 
 from posekit.types import ObjectModel
 
-__all__ = ["TrainedModelCache", "default_cache_dir", "model_content_hash", "model_key"]
+__all__ = ["TrainedModelCache", "default_cache_dir", "model_content_hash", "model_key", "persistent_cache"]
 
 T = TypeVar("T")
 
@@ -148,3 +148,20 @@ class TrainedModelCache:
         tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
         np.savez_compressed(tmp, **to_arrays(value))
         os.replace(tmp, path)
+
+
+_PERSISTENT: dict[tuple[str, str], TrainedModelCache] = {}
+_PERSISTENT_LOCK = threading.Lock()
+
+
+def persistent_cache(method: str, *, max_items: int = 32) -> TrainedModelCache:
+    """The process's shared cache of ``method`` kept on disk under :func:`default_cache_dir` (read
+    when first asked, so that a test or a user setting ``$POSEKIT_CACHE`` gets its own folder)."""
+    directory = default_cache_dir()
+    with _PERSISTENT_LOCK:
+        cache = _PERSISTENT.get((method, str(directory)))
+        if cache is None:
+            cache = _PERSISTENT[(method, str(directory))] = TrainedModelCache(
+                method, max_items=max_items, directory=directory
+            )
+        return cache

@@ -20,6 +20,7 @@ from posekit.geometry.camera import depth_to_point_map
 from posekit.geometry.planes import oriented_extents
 from posekit.geometry.render import default_renderer
 from posekit.geometry.se3 import look_at
+from posekit.modelcache import persistent_cache
 from posekit.types import CameraIntrinsics, ObjectModel
 
 __all__ = ["ModelViews", "model_views"]
@@ -27,7 +28,9 @@ __all__ = ["ModelViews", "model_views"]
 #: Metres per pixel the views are rendered at (a 640 × 480, 572 px camera at 1 m).
 _FOOTPRINT_M = 1.0 / 572.0
 
-_CACHE: weakref.WeakKeyDictionary[ObjectModel, ModelViews] = weakref.WeakKeyDictionary()
+#: Bumped when the views or their descriptors change, so that older entries cached on disk are not reused.
+_VERSION = 1
+_CACHE: weakref.WeakKeyDictionary[ObjectModel, dict[tuple, ModelViews]] = weakref.WeakKeyDictionary()
 
 
 @dataclass(frozen=True)
@@ -58,12 +61,30 @@ def _view_directions(azimuths: int, elevations: tuple[float, ...]) -> np.ndarray
 def model_views(
     model: ObjectModel, *, azimuths: int = 12, elevations: tuple[float, ...] = (-30.0, 0.0, 30.0, 60.0)
 ) -> ModelViews:
-    """The view descriptors of ``model`` (cached per model): a ring of ``azimuths`` views at each of
+    """The view descriptors of ``model`` (cached per model and views, in memory and on disk:
+    :func:`posekit.modelcache.persistent_cache`): a ring of ``azimuths`` views at each of
     ``elevations`` (degrees, about the model's z) and one from straight above. Views from below
     are included: a model lying on its side shows its bottom to a camera above the table."""
-    cached = _CACHE.get(model)
-    if cached is not None:
-        return cached
+    key = (int(azimuths), tuple(float(e) for e in elevations))
+    per_model = _CACHE.setdefault(model, {})
+    if key not in per_model:
+        settings = {"azimuths": key[0], "elevations": list(key[1]), "version": _VERSION}
+        per_model[key] = persistent_cache("views").get(
+            model, settings, lambda: _render_views(model, *key), to_arrays=_to_arrays, from_arrays=_from_arrays
+        )
+    return per_model[key]
+
+
+def _to_arrays(views: ModelViews) -> dict[str, np.ndarray]:
+    return {"extents": views.extents} if views.hist is None else {"extents": views.extents, "hist": views.hist}
+
+
+def _from_arrays(data: dict[str, np.ndarray]) -> ModelViews:
+    return ModelViews(data["extents"], data.get("hist"))
+
+
+def _render_views(model: ObjectModel, azimuths: int, elevations: tuple[float, ...]) -> ModelViews:
+    """:func:`model_views`, rendered."""
     distance = max(0.5, 2.0 * model.diameter)
     f = distance / _FOOTPRINT_M
     size = math.ceil(1.3 * model.diameter / _FOOTPRINT_M) | 1  # the model and a margin, in pixels
@@ -83,6 +104,4 @@ def model_views(
             idx, wts, _ = chroma_bins(rgb[seen], min_brightness=DARK_ALBEDO)
             counts = np.bincount(idx.ravel(), weights=wts.ravel(), minlength=N_BINS)
             hists.append(counts / max(float(counts.sum()), 1e-300))
-    result = ModelViews(np.asarray(extents), np.asarray(hists) if hists else None)
-    _CACHE[model] = result
-    return result
+    return ModelViews(np.asarray(extents), np.asarray(hists) if hists else None)

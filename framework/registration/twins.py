@@ -24,6 +24,7 @@ from posekit.datasets.models import sample_points
 from posekit.geometry.se3 import axis_angle_to_matrix, rotation_angle_deg
 from posekit.geometry.surface import surface_moments, surface_principal_axes
 from posekit.lazy import lazy_module
+from posekit.modelcache import persistent_cache
 from posekit.registration.steps import kabsch_batch
 from posekit.types import ObjectModel
 
@@ -35,6 +36,8 @@ spatial = lazy_module("scipy.spatial")
 _SAME_VARIANCE = 0.05
 _N_SAMPLES = 6000  # ~4 mm apart on a cereal carton
 
+#: Bumped when the search changes, so that twins cached on disk by an older version are not reused.
+_VERSION = 1
 _CACHE: weakref.WeakKeyDictionary[ObjectModel, dict[tuple, ShapeTwins]] = weakref.WeakKeyDictionary()
 
 
@@ -132,7 +135,8 @@ def _refine(points: np.ndarray, tree: Any, transforms: np.ndarray, iterations: i
 def shape_twins(
     model: ObjectModel, *, max_outliers: float = 0.03, gap_m: float = 0.002, roll_steps: int = 24
 ) -> ShapeTwins:
-    """The geometric twins of ``model`` (cached per model and settings).
+    """The geometric twins of ``model`` (cached per model and settings, in memory and on disk:
+    :func:`posekit.modelcache.persistent_cache`).
 
     Args:
         model: the object (metres).
@@ -144,8 +148,34 @@ def shape_twins(
     """
     key = (float(max_outliers), float(gap_m), int(roll_steps))
     per_model = _CACHE.setdefault(model, {})
-    if key in per_model:
-        return per_model[key]
+    if key not in per_model:
+        settings = {"max_outliers": key[0], "gap_m": key[1], "roll_steps": key[2], "version": _VERSION}
+        per_model[key] = persistent_cache("twins").get(
+            model, settings, lambda: _find_twins(model, *key), to_arrays=_to_arrays, from_arrays=_from_arrays
+        )
+    return per_model[key]
+
+
+def _to_arrays(twins: ShapeTwins) -> dict[str, np.ndarray]:
+    axis = np.full(3, np.nan) if twins.axis is None else twins.axis
+    step = np.nan if twins.roll_step_deg is None else twins.roll_step_deg
+    return {
+        "centre": twins.centre,
+        "transforms": twins.transforms,
+        "outliers": twins.outliers,
+        "axis": axis,
+        "roll_step_deg": np.array(step),
+    }
+
+
+def _from_arrays(data: dict[str, np.ndarray]) -> ShapeTwins:
+    axis = None if np.isnan(data["axis"]).any() else data["axis"]
+    step = float(data["roll_step_deg"])
+    return ShapeTwins(data["centre"], data["transforms"], data["outliers"], axis, None if np.isnan(step) else step)
+
+
+def _find_twins(model: ObjectModel, max_outliers: float, gap_m: float, roll_steps: int) -> ShapeTwins:
+    """:func:`shape_twins`, computed."""
     points, normals = sample_points(model, _N_SAMPLES, np.random.default_rng([model.obj_id, 0x7A1]))
     axes, variances = surface_principal_axes(model.vertices, model.faces)
     # the symmetry centre: midway between the 2nd and 98th percentiles along each principal axis
@@ -179,9 +209,7 @@ def shape_twins(
         candidates = _refine(points[::3], spatial.cKDTree(points[::3]), rough)
     outliers = _off_surface(points, normals, tree, candidates, gap)
     keep = (outliers <= max_outliers) & _distinct(candidates, outliers)
-    twins = ShapeTwins(centre, candidates[keep], outliers[keep], axis, step)
-    per_model[key] = twins
-    return twins
+    return ShapeTwins(centre, candidates[keep], outliers[keep], axis, step)
 
 
 def twin_poses(cam_from_obj: np.ndarray, twins: ShapeTwins) -> np.ndarray:

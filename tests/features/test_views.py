@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
 from posekit.features.chroma import N_BINS, chroma_bins
@@ -50,3 +51,19 @@ def test_views_are_cached_per_model_and_absent_colours_give_no_histograms() -> N
     np.testing.assert_allclose(ring0[:, :2], np.tile([0.10, 0.08], (12, 1)), atol=0.007)
     assert np.all((ring0[:, 2] > 0.02) & (ring0[:, 2] <= 0.04))
     assert np.ptp(ring0, axis=0).max() < 1e-3  # the same from every side
+
+
+def test_views_are_kept_on_disk_per_view_set(tmp_path, monkeypatch) -> None:
+    import posekit.features.views as views_module
+    from posekit import modelcache
+
+    monkeypatch.setenv("POSEKIT_CACHE", str(tmp_path))
+    first = model_views(_two_colour_carton(), azimuths=4, elevations=(0.0,))
+    assert first.extents.shape == (5, 3)  # one ring and the view from above
+    monkeypatch.setattr(modelcache, "_PERSISTENT", {})  # a fresh process: nothing in memory
+    monkeypatch.setattr(views_module, "_render_views", lambda *a: (_ for _ in ()).throw(AssertionError("rendered")))
+    again = model_views(_two_colour_carton(), azimuths=4, elevations=(0.0,))  # a new model object: from disk
+    np.testing.assert_array_equal(again.extents, first.extents)
+    np.testing.assert_array_equal(again.hist, first.hist)
+    with pytest.raises(AssertionError, match="rendered"):  # another view set is another entry
+        model_views(_two_colour_carton(), azimuths=6, elevations=(0.0,))

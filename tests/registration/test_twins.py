@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
 from posekit.datasets.objects.grocery import GROCERY
@@ -67,3 +68,39 @@ def test_twin_poses_compose_the_maps_after_the_pose() -> None:
     centre = pose[:3, :3] @ twins.centre + pose[:3, 3]
     for p in poses[1:]:
         np.testing.assert_allclose(p[:3, :3] @ twins.centre + p[:3, 3], centre, atol=1e-3)
+
+
+def test_twins_are_kept_on_disk_for_the_next_process(tmp_path, monkeypatch) -> None:
+    import posekit.registration.twins as twins_module
+    from posekit import modelcache
+
+    monkeypatch.setenv("POSEKIT_CACHE", str(tmp_path))
+    found = shape_twins(GROCERY["soup_can"](5), roll_steps=8)
+    assert list((tmp_path / "twins").glob("*.npz"))
+
+    def no_search(*args: object) -> None:
+        raise AssertionError("searched again instead of reading the cache")
+
+    monkeypatch.setattr(modelcache, "_PERSISTENT", {})  # a fresh process: nothing in memory
+    monkeypatch.setattr(twins_module, "_find_twins", no_search)
+    again = shape_twins(GROCERY["soup_can"](5), roll_steps=8)  # the same mesh, a new object: read from disk
+    np.testing.assert_array_equal(again.transforms, found.transforms)
+    np.testing.assert_array_equal(again.centre, found.centre)
+    np.testing.assert_array_equal(again.axis, found.axis)
+    assert again.roll_step_deg == found.roll_step_deg
+    with pytest.raises(AssertionError, match="searched again"):  # other settings are another entry
+        shape_twins(GROCERY["soup_can"](5), roll_steps=12)
+
+
+def test_twins_without_an_axis_round_trip_through_the_disk_cache(tmp_path, monkeypatch) -> None:
+    import posekit.registration.twins as twins_module
+    from posekit import modelcache
+
+    monkeypatch.setenv("POSEKIT_CACHE", str(tmp_path))
+    found = shape_twins(GROCERY["cereal_box"](1))
+    monkeypatch.setattr(twins_module, "_CACHE", type(twins_module._CACHE)())  # a fresh process: nothing in memory
+    monkeypatch.setattr(modelcache, "_PERSISTENT", {})
+    monkeypatch.setattr(twins_module, "_find_twins", lambda *args: pytest.fail("searched again"))
+    again = shape_twins(GROCERY["cereal_box"](1))
+    assert again.axis is None and again.roll_step_deg is None
+    np.testing.assert_array_equal(again.transforms, found.transforms)
