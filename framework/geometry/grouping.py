@@ -237,7 +237,9 @@ def region_relief(points: np.ndarray, mask: np.ndarray, ring_px: int = 2) -> flo
     ``points`` (h, w, 3) camera-frame, ``mask`` (h, w) bool. The visible side of a solid convex
     object bulges towards the camera or is flat (≥ 0, about 0 for one flat face); the inside of a
     container seen through its opening lies behind its rim (< 0). 0 when the region is too thin to
-    have an inside.
+    have an inside, or when it lies behind an outline that is no rim: one farther off its plane
+    (90th percentile) than half that depth (a tall box's silhouette zigzags in depth, and the plane
+    through it says nothing).
     """
     kernel = np.ones((2 * ring_px + 1, 2 * ring_px + 1), dtype=np.uint8)
     inner = cv2.erode(mask.astype(np.uint8), kernel) > 0
@@ -250,7 +252,9 @@ def region_relief(points: np.ndarray, mask: np.ndarray, ring_px: int = 2) -> flo
     normal = np.linalg.svd(ring_pts - centre, full_matrices=False)[2][2]
     if normal @ -centre < 0:  # towards the camera at the origin
         normal = -normal
-    return float(np.median((inner_pts - centre) @ normal))
+    relief = float(np.median((inner_pts - centre) @ normal))
+    off_plane = float(np.percentile(np.abs((ring_pts - centre) @ normal), 90))
+    return 0.0 if relief < 0 and off_plane > -0.5 * relief else relief
 
 
 def normal_known(points: np.ndarray, valid: np.ndarray, cell_px: int = 3) -> np.ndarray:

@@ -205,6 +205,10 @@ class DepthClusterDetector(Detector):
         normal_edge_deg: float = Field(
             30.0, gt=0, le=180, description="normal change between 3-px cells that cuts a rejected cluster, deg"
         )
+        background_color: bool = Field(
+            True,
+            description="reject clusters whose colours are more the background's (supports, walls) than the model's",
+        )
 
     requires = frozenset({"depth", "mesh"})
 
@@ -226,17 +230,34 @@ class DepthClusterDetector(Detector):
         segments = support_free_segments(points, depth > 0, self.rng(frame), settings, extra_edges=creases)
         self._note_support_merges(segments)
         segments = merge_interiors(segments)  # a container's inner wall, seen through its opening, joins it
+        background = self._background_histogram(segments, frame)
         out: list[Detection] = []
         for label in segments.kept:
-            out.extend(self._detect_region(segments, label, points, frame, models))
+            out.extend(self._detect_region(segments, label, points, frame, models, background))
         out.sort(key=lambda d: -d.score)
         return out
 
+    def _background_histogram(self, segments: Segments, frame: Frame) -> np.ndarray | None:
+        """(N_BINS,) normalised chromaticity histogram of the pixels in no region (supports, walls, floor;
+        every 2nd pixel), or None without colour or with ``background_color`` off."""
+        p = self.params
+        if frame.rgb is None or not (p.use_color and p.background_color):
+            return None
+        outside = (segments.labels[::2, ::2] == 0) & (segments.points[::2, ::2, 2] > 0)
+        counts = region_chroma_histogram(frame.rgb[::2, ::2][outside])[0]
+        return counts / counts.sum() if counts.sum() > 0 else None
+
     def _detect_region(
-        self, segments: Segments, label: int, points: np.ndarray, frame: Frame, models: Models
+        self,
+        segments: Segments,
+        label: int,
+        points: np.ndarray,
+        frame: Frame,
+        models: Models,
+        background: np.ndarray | None = None,
     ) -> list[Detection]:
         """The detections of one region: itself when a model fits, else its regrouped pieces (or none,
-        with the reason diagnosed)."""
+        with the reason diagnosed). ``background``: see :meth:`_fit`."""
         p = self.params
         min_area = p.min_area_px * segments.labels.size / (640 * 480)
         x, y, w, h = (int(v) for v in segments.stats[label, :4])
@@ -247,14 +268,14 @@ class DepthClusterDetector(Detector):
         if rgb is not None:
             features[:N_BINS] = region_chroma_histogram(rgb[local])[0]
         features[N_BINS:] = normal_known(points[box], local).sum(), local.sum()
-        fit = self._fit(points[box][local], features, models)
+        fit = self._fit(points[box][local], features, models, background)
         if fit.obj_id is not None:
             fit = self._solid_check(fit, points[box], local, models)
         whole = [self._detection(fit, segments.mask(label), segments.box_xyxy(label))] if fit.obj_id else []
         if whole and (fit.cost <= p.resplit_above or not p.split_regions):
             return whole
         if p.split_regions and local.sum() >= 2 * min_area:
-            found, split_cost = self._split(points[box], rgb, local, (x, y), models, min_area, frame.shape)
+            found, split_cost = self._split(points[box], rgb, local, (x, y), models, min_area, frame.shape, background)
             # an imperfect fit of the whole keeps it unless its pieces, each a model, explain it better
             if found and (not whole or split_cost < fit.cost * local.sum()):
                 return found
@@ -274,9 +295,11 @@ class DepthClusterDetector(Detector):
         for label in dropped[dropped > 0]:
             self.diagnose("merged with the support", **_region_details(segments, int(label)))
 
-    def _fit(self, pts: np.ndarray, features: np.ndarray, models: Models) -> _Fit:
+    def _fit(self, pts: np.ndarray, features: np.ndarray, models: Models, background: np.ndarray | None = None) -> _Fit:
         """The best model for a cluster's points (n, 3) and additive features (N_BINS + 2,: chromaticity
-        counts, pixels with a surface normal, all pixels), or why none fits."""
+        counts, pixels with a surface normal, all pixels), or why none fits. A cluster sharing more of
+        its colours with the ``background`` histogram (N_BINS,) than with the best model's view is a
+        piece of the background (a cloth's fold over the table's edge, a patch of the wall)."""
         p = self.params
         extents = oriented_extents(pts, trim=_EXTENT_PERCENTILE)
         noisy = features[N_BINS] < p.min_known_fraction * features[N_BINS + 1]
@@ -299,6 +322,9 @@ class DepthClusterDetector(Detector):
             i for i, c, good in zip(ids, sizes, fits_size, strict=True) if good and c <= sizes[k] + p.same_size_margin
         ]
         color = None if np.isnan(overlap[k]) else float(overlap[k])
+        if background is not None and counts is not None and color is not None:
+            if float(histogram_overlap(counts, background)) > color:
+                return _Fit(None, float(total[k]), float(sizes[k]), color, extents, [], "the colour of the background")
         if noisy:  # its size and colours may fit, but it has no surface: flying pixels between two depths
             return _Fit(None, float(total[k]), float(sizes[k]), color, extents, [], "noise at a depth edge")
         return _Fit(ids[k], float(total[k]), float(sizes[k]), color, extents, tied, "")
@@ -332,6 +358,7 @@ class DepthClusterDetector(Detector):
         models: Models,
         min_area: float,
         shape: tuple[int, int],
+        background: np.ndarray | None = None,
     ) -> tuple[list[Detection], float]:
         """Detections of the groups of a cluster's fragments (its box's points, colours and mask), and the
         partition's cost (Σ pixels × cost per pixel, plus ``group_cost`` per group beyond the first)."""
@@ -339,7 +366,7 @@ class DepthClusterDetector(Detector):
         frags = fragment_region(points, rgb, local, color_edge=p.color_edge, normal_edge_deg=p.normal_edge_deg)
 
         def cost(pts: np.ndarray, counts: np.ndarray) -> tuple[float, object, bool]:
-            fit = self._fit(pts, counts, models)
+            fit = self._fit(pts, counts, models, background)
             if fit.obj_id is not None:
                 return fit.cost, fit, True
             # a piece too small for any object belongs to one; a piece of the wrong colour is clutter

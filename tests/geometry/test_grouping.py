@@ -121,3 +121,15 @@ def test_normal_known_is_false_on_flying_pixels_between_two_depths() -> None:
     intr = CameraIntrinsics(fx=500.0, fy=500.0, cx=w / 2, cy=h / 2, width=w, height=h)
     smear = depth_to_point_map(z, intr)
     assert normal_known(smear, np.ones((h, w), bool)).mean() < 0.5  # depth_clusters wants 0.85 of a cluster
+
+
+def test_a_standing_carton_seen_from_above_is_no_cavity() -> None:
+    # cluttered-table's cereal box, fully visible on the cloth (Kinect v1 noise): its silhouette
+    # zigzags 6 cm in depth, and its inside lay 12 mm behind the plane through it
+    from posekit.datasets.synth.synthesizer import Synthesizer
+
+    frame = Synthesizer("cluttered-table", seed=31).render(0, 0).frame
+    carton = next(g for g in frame.gt if g.obj_id == 1)
+    assert carton.visib_fract > 0.99
+    points = depth_to_point_map(frame.depth, frame.intrinsics)
+    assert region_relief(points, carton.mask_visib & (frame.depth > 0)) >= 0.0

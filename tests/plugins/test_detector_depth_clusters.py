@@ -244,3 +244,28 @@ def test_without_the_split_a_merged_pair_matches_a_diagonal_view_only_by_half_it
     assert len(dets) <= 1
     for det in dets:
         assert det.extra["color_overlap"] <= 0.6, det.extra
+
+
+def test_a_cluster_the_colour_of_the_background_is_background() -> None:
+    # the box model is half table-grey, half red; its cluster in the image is all table-grey: it shares
+    # half its colours with the model's views but all of them with the table around it
+    frame, _, instance = table_scene()
+    box = trimesh.creation.box(extents=(0.16, 0.06, 0.04)).subdivide().subdivide()
+    colours = np.where(box.vertices[:, :1] > 0, [[200, 30, 30]], [[120, 120, 120]]).astype(np.uint8)
+    two_tone = {**models(), 2: ObjectModel.from_arrays(2, box.vertices, box.faces, vertex_colors=colours)}
+    rgb = frame.rgb.copy()
+    rgb[instance == 1] = 120
+    grey = Frame(rgb=rgb, depth=frame.depth, intrinsics=frame.intrinsics)
+    det = DepthClusterDetector()
+    assert {d.obj_id for d in det.detect(frame=grey, models=two_tone)} == {1}
+    assert any(n["reason"] == "the colour of the background" for n in det.last_diagnostics)
+    assert {
+        d.obj_id for d in DepthClusterDetector({"background_color": False}).detect(frame=grey, models=two_tone)
+    } == {
+        1,
+        2,
+    }
+    rgb = rgb.copy()
+    rgb[(instance == 1) & (np.arange(rgb.shape[1])[None, :] % 2 == 0)] = (200, 30, 30)  # its own two colours
+    half = Frame(rgb=rgb, depth=frame.depth, intrinsics=frame.intrinsics)
+    assert {d.obj_id for d in det.detect(frame=half, models=two_tone)} == {1, 2}
