@@ -20,6 +20,7 @@ kernel ``e^{(a₁ − a₂)²}`` lacks a sign and a bandwidth: it is ``e^{−(a�
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,7 +36,9 @@ __all__ = [
     "depth_kernel",
     "edge_features",
     "feature_weight",
+    "hue_codes",
     "hue_kernel",
+    "hue_kernel_table",
     "hue_map",
     "near_depth",
     "orientation_kernel",
@@ -170,6 +173,31 @@ def hue_kernel(h1: np.ndarray, h2: np.ndarray, kappa: float, missing: float) -> 
     diff = np.asarray(h1) - np.asarray(h2)
     out = np.exp(kappa * (np.cos(2.0 * np.pi * diff) - 1.0))
     return np.where(np.isnan(diff), missing, out)
+
+
+#: :func:`hue_map`'s hues are multiples of ``1 / HUE_LEVELS``; :func:`hue_codes` numbers them, ``HUE_LEVELS``: none.
+HUE_LEVELS = 256
+
+
+def hue_codes(hue: np.ndarray) -> np.ndarray:
+    """int16 code ``k`` of each hue ``k / 256`` (:func:`hue_map`'s levels), ``HUE_LEVELS`` where it is NaN."""
+    h = np.asarray(hue, np.float32)
+    k = np.rint(np.nan_to_num(h) * np.float32(HUE_LEVELS)).astype(np.int16) % HUE_LEVELS
+    return np.where(np.isnan(h), HUE_LEVELS, k).astype(np.int16)
+
+
+@functools.lru_cache(maxsize=16)
+def hue_kernel_table(kappa: float, missing: float, dtype: str = "float32") -> np.ndarray:
+    """:func:`hue_kernel` of every pair of :func:`hue_codes`, flat at ``code₁ · (HUE_LEVELS + 1) + code₂``.
+
+    A lookup gives the same values as evaluating the kernel on hues in ``dtype`` (read-only array).
+    """
+    n = HUE_LEVELS + 1
+    levels = np.where(np.arange(n) < HUE_LEVELS, np.arange(n, dtype=np.float32) / np.float32(HUE_LEVELS), np.nan)
+    levels = levels.astype(np.float32).astype(dtype)
+    table = hue_kernel(levels[:, None], levels[None, :], kappa, missing).astype(dtype).reshape(-1)
+    table.flags.writeable = False
+    return table
 
 
 def feature_weight(n_features: int, c: float) -> float:

@@ -34,10 +34,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from posekit.features.pape import (
+    HUE_LEVELS,
     EdgeFeatures,
     confidence_rate,
     edge_features,
-    hue_kernel,
+    hue_codes,
+    hue_kernel_table,
     hue_map,
     near_depth,
     orientation_kernel,
@@ -107,10 +109,12 @@ class SceneData:
     Attributes:
         edges: every edge feature; particles: the ``L`` Monte-Carlo particles among them.
         particle_bins: (L,) orientation bin of each particle.
-        phi: (B, H, W) float32 orientation density of the edges (eq. 1), saturated to [0, 1).
+        phi: (H, W, B) float32 orientation density of the edges (eq. 1), saturated to [0, 1); pixel-major,
+            so that the precision search's gathers of nearby points stay in cache.
         depth_near: (H, W) nearer-side depth, 0 = none; depth: (H, W) the raw depth.
         hue: (H, W) float32 hue, NaN where grey; grey: (H, W) uint8; normals: (H, W, 3) float32.
         edge_dt: (H, W) float32 distance to the nearest edge pixel, px.
+        pixel_maps: :func:`_pixel_maps` of ``phi``, ``depth_near`` and ``hue``.
         intrinsics: the camera.
         up_cam: (3,) the world's up direction in the camera frame, when known (gravity).
     """
@@ -127,6 +131,21 @@ class SceneData:
     edge_dt: np.ndarray
     intrinsics: CameraIntrinsics
     up_cam: np.ndarray | None = None
+    pixel_maps: tuple[np.ndarray, np.ndarray, np.ndarray] = ()
+
+
+def _pixel_maps(
+    padded_phi: np.ndarray, depth_near: np.ndarray, hue: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flat Φ, nearer depth (NaN: none) and hue-table rows per pixel for the precision search's gathers.
+
+    Each has one padding pixel at the end (Φ = 0, no depth, no hue) for the points outside the image;
+    ``padded_phi`` is (H·W + 1, B), its last row zero.
+    """
+    flat_phi = padded_phi.reshape(-1)
+    near = np.where(depth_near > 0, depth_near, np.nan).astype(np.float32).reshape(-1)
+    rows = np.concatenate([hue_codes(hue).reshape(-1), [HUE_LEVELS]]).astype(np.int32) * (HUE_LEVELS + 1)
+    return flat_phi, np.concatenate([near, [np.float32(np.nan)]]), rows
 
 
 @dataclass
@@ -179,7 +198,7 @@ def prepare_scene(
     cols = np.clip(np.rint(edges.points[:, 0]).astype(np.int64), 0, w - 1)
     rows = np.clip(np.rint(edges.points[:, 1]).astype(np.int64), 0, h - 1)
     k = orientation_kernel(edges.orientation[:, None], centres[None, :], settings.kappa).astype(np.float32)
-    phi = np.zeros((B, h * w), np.float32)
+    phi = np.zeros((h * w + 1, B), np.float32)  # one padding pixel for _pixel_maps
     flat = rows * w + cols
     # a straight edge blurred by the position kernel peaks at 1 (an isolated point less); denser
     # texture saturates at 1, so it explains a view's point no better than one edge does
@@ -187,14 +206,14 @@ def prepare_scene(
     gain = np.float32(math.sqrt(2 * np.pi) * s)
     for b in range(B):
         channel = np.bincount(flat, weights=k[:, b], minlength=h * w).astype(np.float32).reshape(h, w)
-        phi[b] = np.minimum(cv2.GaussianBlur(channel, (0, 0), s) * gain, 1.0).ravel()
+        phi[:-1, b] = np.minimum(cv2.GaussianBlur(channel, (0, 0), s) * gain, 1.0).ravel()
     edge_img = np.full((h, w), 255, np.uint8)
     edge_img[rows, cols] = 0
     scene = SceneData(
         edges=edges,
         particles=edges,
         particle_bins=np.zeros(0, np.int64),
-        phi=phi.reshape(B, h, w),
+        phi=phi[:-1].reshape(h, w, B),
         depth_near=depth_near,
         depth=depth,
         hue=hue,
@@ -203,6 +222,7 @@ def prepare_scene(
         edge_dt=cv2.distanceTransform(edge_img, cv2.DIST_L2, 3),
         intrinsics=intrinsics,
         up_cam=None if up_cam is None else np.asarray(up_cam, np.float64) / np.linalg.norm(up_cam),
+        pixel_maps=_pixel_maps(phi, depth_near, hue),
     )
     return with_particles(scene, settings, rng, region)
 
@@ -267,14 +287,29 @@ def _focal_ratio(scene: SceneData, views: ViewSet) -> float:
     return 0.5 * (scene.intrinsics.fx + scene.intrinsics.fy) / views.focal_px
 
 
-def _bin_pairs(test_bins: np.ndarray, train_bins: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarray]:
-    """(scene index, view-particle index) of every pair whose orientation bins differ by at most one."""
-    order = np.argsort(test_bins, kind="stable")
-    counts = np.bincount(test_bins, minlength=n_bins)
+def _bin_pairs(
+    test_bins: np.ndarray,
+    train_bins: np.ndarray,
+    n_bins: int,
+    allowed: np.ndarray | None = None,
+    train_group: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(scene index, view-particle index) of every pair whose orientation bins differ by at most one.
+
+    With ``allowed`` ((G, L) bool over the scene points) and ``train_group`` ((N',) int in [0, G)),
+    a view particle pairs only with the scene points allowed in its group. Pairs come by bin
+    offset, then view particle, then scene point.
+    """
+    if allowed is None:
+        allowed, train_group = np.ones((1, len(test_bins)), bool), np.zeros(len(train_bins), np.int64)
+    group, item = np.nonzero(allowed)  # group-major, ascending scene points within a group
+    keys = group * n_bins + test_bins[item]
+    order = item[np.argsort(keys, kind="stable")]
+    counts = np.bincount(keys, minlength=len(allowed) * n_bins)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     out_i, out_j = [], []
     for offset in (-1, 0, 1):
-        b = (train_bins + offset) % n_bins
+        b = train_group * n_bins + (train_bins + offset) % n_bins
         n = counts[b]
         total = int(n.sum())
         if total == 0:
@@ -293,76 +328,125 @@ def _grid_values(lo: float, hi: float, step: float) -> np.ndarray:
     return lo + step * np.arange(n)
 
 
-def _coarse(scene: SceneData, views: ViewSet, settings: SearchSettings, view_ids: np.ndarray) -> list[Hypothesis]:
-    """Coarse hypotheses: maxima of the voting table over (view, α, sc, t) (eq. 3, 6)."""
-    h, w = scene.depth.shape
-    cell = settings.vote_cell_px
-    Hc, Wc = math.ceil(h / cell), math.ceil(w / cell)
+@dataclass(frozen=True)
+class _VoteParticles:
+    """The coarse views' first ``L'`` particles, flat (N',), at the scene's focal length."""
+
+    vid: np.ndarray  # view column
+    x: np.ndarray
+    y: np.ndarray
+    orientation: np.ndarray
+    bins: np.ndarray
+    rel_depth: np.ndarray
+    hue_code: np.ndarray
+    weight: np.ndarray
+    group: np.ndarray  # index into ``elevations``
+    elevations: np.ndarray
+
+
+def _vote_particles(scene: SceneData, views: ViewSet, settings: SearchSettings, view_ids: np.ndarray) -> _VoteParticles:
     Lp = settings.particles_view
-    V = len(view_ids)
     k = _focal_ratio(scene, views)
     valid = np.arange(views.points.shape[1])[None, :Lp] < views.count[view_ids, None]
     vid, jid = np.nonzero(valid)
-    p_j = views.points[view_ids[vid], jid].astype(np.float64) * k  # (N', 2) at the scene's focal length
+    p_j = views.points[view_ids[vid], jid].astype(np.float64) * k
     a_j = views.orientation[view_ids[vid], jid].astype(np.float64)
-    r_j = views.rel_depth[view_ids[vid], jid].astype(np.float64)
-    h_j = views.hue[view_ids[vid], jid].astype(np.float64)
     n_v = np.maximum(views.count[view_ids[vid]], 1).astype(np.float64)
-    w_j = np.power(n_v, 1.0 - settings.weight_c) / np.minimum(n_v, Lp)  # a particle stands for n / L' features
+    elevations, group = np.unique(views.elevation_deg[view_ids[vid]].astype(np.float64), return_inverse=True)
+    return _VoteParticles(
+        vid=vid,
+        x=p_j[:, 0].copy(),
+        y=p_j[:, 1].copy(),
+        orientation=a_j,
+        bins=_bins(a_j, settings.orientation_bins),
+        rel_depth=np.nan_to_num(views.rel_depth[view_ids[vid], jid].astype(np.float64)),
+        hue_code=hue_codes(views.hue[view_ids[vid], jid]).astype(np.int64),
+        weight=np.power(n_v, 1.0 - settings.weight_c) / np.minimum(n_v, Lp),  # a particle stands for n / L' features
+        group=group.reshape(-1),
+        elevations=elevations,
+    )
+
+
+def _coarse(scene: SceneData, views: ViewSet, settings: SearchSettings, view_ids: np.ndarray) -> list[Hypothesis]:
+    """Coarse hypotheses: maxima of the voting table over (view, α, sc, t) (eq. 3, 6)."""
+    vp = _vote_particles(scene, views, settings, view_ids)
     part = scene.particles
     scales = _grid_values(settings.scale[0], settings.scale[1], settings.scale_step)
-    S = len(scales)
-    found: list[tuple[float, int, float, float, float, float]] = []
-    lo = scales[0] - 0.5 * settings.scale_step
+    allowed = None
     if scene.up_cam is not None:  # gravity: α about each particle's expected roll; views near its elevation
         roll_i, elev_i = expected_view(scene.intrinsics, scene.up_cam, part.points.astype(np.float64))
         offsets = np.radians(_grid_values(*settings.gravity_alpha_deg, settings.alpha_step_deg))
+        allowed = np.abs(elev_i[None, :] - vp.elevations[:, None]) <= settings.gravity_elevation_tol_deg
     else:
-        roll_i, elev_i = np.zeros(len(part)), None
+        roll_i = np.zeros(len(part))
         offsets = np.radians(_grid_values(*settings.alpha_deg, settings.alpha_step_deg))
         offsets = offsets[offsets < offsets[0] + 2 * np.pi - 1e-9]
-    el_j = views.elevation_deg[view_ids[vid]].astype(np.float64)
+    found: list[tuple[float, int, float, float, float, float]] = []
+    cell = settings.vote_cell_px
     for offset in offsets:
-        alpha_i = roll_i + offset
-        ti, tj = _bin_pairs(
-            _bins(part.orientation - alpha_i, settings.orientation_bins),
-            _bins(a_j, settings.orientation_bins),
-            settings.orientation_bins,
-        )
-        if elev_i is not None:
-            near = np.abs(elev_i[ti] - el_j[tj]) <= settings.gravity_elevation_tol_deg
-            ti, tj = ti[near], tj[near]
-        al = alpha_i[ti]
-        base = w_j[tj] * orientation_kernel(part.orientation[ti], a_j[tj] + al, settings.kappa)
-        base *= hue_kernel(part.hue[ti], h_j[tj], settings.hue_kappa, settings.hue_missing)
-        c, s = np.cos(al), np.sin(al)
-        rot = np.stack([c * p_j[tj, 0] - s * p_j[tj, 1], s * p_j[tj, 0] + c * p_j[tj, 1]], axis=1)
-        # pairs with depth vote once, at the scale their depth implies; the others at every scale
-        d_i = part.depth_m[ti].astype(np.float64)
-        implied = views.distance_m / (d_i - np.nan_to_num(r_j[tj]))
-        has = np.isfinite(d_i) & np.isfinite(implied)
-        si = np.floor((np.where(has, implied, 0.0) - lo) / settings.scale_step).astype(np.int64)
-        sel = has & (si >= 0) & (si < S)
-        none = np.flatnonzero(~has)
-        pair = np.concatenate([np.flatnonzero(sel), np.tile(none, S)])
-        sc = np.concatenate([implied[sel], np.repeat(scales, len(none))])
-        sbin = np.concatenate([si[sel], np.repeat(np.arange(S), len(none))])
-        wt = base[pair] * np.where(np.arange(len(pair)) < int(sel.sum()), 1.0, settings.depth_missing)
-        t = part.points[ti[pair]] - sc[:, None] * rot[pair]
-        cx, cy = np.floor(t[:, 0] / cell).astype(np.int64), np.floor(t[:, 1] / cell).astype(np.int64)
-        inside = (cx >= 0) & (cx < Wc) & (cy >= 0) & (cy < Hc) & (wt > 1e-3)
-        idx = ((sbin[inside] * V + vid[tj[pair[inside]]]) * Hc + cy[inside]) * Wc + cx[inside]
-        table = np.bincount(idx, weights=wt[inside], minlength=S * V * Hc * Wc)
-        blurred = ndimage.gaussian_filter(table.reshape(S, V, Hc, Wc), (0, 0, 1.0, 1.0), truncate=2.0)
-        for score, vi, _, sc_, x, y in _peaks(blurred, scales, 0.0, cell, settings.candidates):
-            alpha = float(offset)
-            if scene.up_cam is not None:
-                alpha += float(expected_view(scene.intrinsics, scene.up_cam, np.array([[x, y]]))[0][0])
-            found.append((score, vi, alpha, sc_, x, y))
+        table = _vote_table(scene, views, settings, vp, len(view_ids), roll_i + offset, scales, allowed)
+        blurred = ndimage.gaussian_filter(table, (0, 0, 1.0, 1.0), truncate=2.0)
+        peaks = _peaks(blurred, scales, float(offset), cell, settings.candidates)
+        if scene.up_cam is not None and peaks:
+            rolls = expected_view(scene.intrinsics, scene.up_cam, np.array([[pk[4], pk[5]] for pk in peaks]))[0]
+            peaks = [
+                (sco, vi, al + float(r), sc, x, y) for (sco, vi, al, sc, x, y), r in zip(peaks, rolls, strict=True)
+            ]
+        found.extend(peaks)
     found.sort(key=lambda f: -f[0])
+    k = _focal_ratio(scene, views)
     return _distinct(
         found, view_ids, settings.candidates, min_sep_px=0.15 * views.diameter_m * k * views.focal_px / views.distance_m
     )
+
+
+def _vote_table(
+    scene: SceneData,
+    views: ViewSet,
+    settings: SearchSettings,
+    vp: _VoteParticles,
+    V: int,
+    alpha_i: np.ndarray,
+    scales: np.ndarray,
+    allowed: np.ndarray | None,
+) -> np.ndarray:
+    """(S, V, Hc, Wc) eq. 6 voting table of one coarse in-plane rotation (``alpha_i``: (L,) per scene particle)."""
+    h, w = scene.depth.shape
+    cell = settings.vote_cell_px
+    Hc, Wc = math.ceil(h / cell), math.ceil(w / cell)
+    S = len(scales)
+    lo = scales[0] - 0.5 * settings.scale_step
+    part = scene.particles
+    B = settings.orientation_bins
+    ti, tj = _bin_pairs(_bins(part.orientation - alpha_i, B), vp.bins, B, allowed, vp.group)
+    # pairs with depth vote once, at the scale their depth implies; the others at every scale
+    implied = views.distance_m / (np.take(part.depth_m.astype(np.float64), ti) - np.take(vp.rel_depth, tj))
+    has = np.isfinite(implied)  # NaN without the scene point's depth
+    si = np.floor((np.where(has, implied, 0.0) - lo) / settings.scale_step).astype(np.int64)
+    none = np.flatnonzero(~has)
+    pair = np.concatenate([np.flatnonzero(has & (si >= 0) & (si < S)), np.tile(none, S)])
+    n_sel = len(pair) - S * len(none)
+    sc, sbin = np.take(implied, pair), np.take(si, pair)
+    sc[n_sel:], sbin[n_sel:] = np.repeat(scales, len(none)), np.repeat(np.arange(S), len(none))
+    ti, tj = np.take(ti, pair), np.take(tj, pair)
+    al = np.take(alpha_i, ti)
+    wt = np.take(vp.weight, tj) * orientation_kernel(
+        np.take(part.orientation, ti), np.take(vp.orientation, tj) + al, settings.kappa
+    )
+    hue_rows = hue_codes(part.hue).astype(np.int64) * (HUE_LEVELS + 1)
+    wt *= np.take(
+        hue_kernel_table(settings.hue_kappa, settings.hue_missing, "float64"),
+        np.take(hue_rows, ti) + np.take(vp.hue_code, tj),
+    )
+    wt[n_sel:] *= settings.depth_missing
+    c, s = np.take(np.cos(alpha_i), ti), np.take(np.sin(alpha_i), ti)
+    px, py = np.take(vp.x, tj), np.take(vp.y, tj)
+    cx = np.floor((np.take(part.points[:, 0], ti) - sc * (c * px - s * py)) / cell).astype(np.int64)
+    cy = np.floor((np.take(part.points[:, 1], ti) - sc * (s * px + c * py)) / cell).astype(np.int64)
+    # negative cells viewed as unsigned are past the table, so one comparison checks both sides
+    inside = (cx.view(np.uint64) < Wc) & (cy.view(np.uint64) < Hc) & (wt > 1e-3)
+    idx = ((sbin * V + np.take(vp.vid, tj)) * Hc + cy) * Wc + cx
+    return np.bincount(idx[inside], weights=wt[inside], minlength=S * V * Hc * Wc).reshape(S, V, Hc, Wc)
 
 
 def _peaks(
@@ -371,8 +455,8 @@ def _peaks(
     """(score, view column, α, sc, x, y) of the table's top spatial maxima (best over view and scale)."""
     S, V, Hc, Wc = table.shape
     flat = table.reshape(S * V, Hc, Wc)
-    best = flat.max(axis=0)
     arg = flat.argmax(axis=0)
+    best = np.take_along_axis(flat, arg[None], axis=0)[0]
     local = (best == ndimage.maximum_filter(best, size=3)) & (best > 0)
     ys, xs = np.nonzero(local)
     if len(ys) == 0:
@@ -400,7 +484,7 @@ def _distinct(
     return kept
 
 
-def score_hypotheses(
+def grid_scores(
     scene: SceneData,
     views: ViewSet,
     view: np.ndarray,
@@ -409,32 +493,42 @@ def score_hypotheses(
     center_px: np.ndarray,
     settings: SearchSettings,
 ) -> np.ndarray:
-    """(H,) eq. 3–4 similarity of H hypotheses, with every stored point of each view.
+    """(V, A, S, T) eq. 3–4 similarity of every hypothesis of a grid, with every stored point of each view.
+
+    What depends on the view, ``α`` and ``sc`` only (the turned and scaled points, orientation bins,
+    predicted depths) is computed once for all the grid's ``t``.
 
     Args:
-        view, alpha, scale: (H,) view index, rad, ``sc``; center_px: (H, 2).
+        view, alpha, scale: (V,) view indices, (A,) rad, (S,) ``sc``; center_px: (T, 2).
     """
     h, w = scene.depth.shape
     P = min(views.points.shape[1], settings.refine_points)
-    p = views.points[view, :P] * np.float32(_focal_ratio(scene, views))  # (H, P, 2) float32
-    c, s = np.cos(alpha).astype(np.float32)[:, None], np.sin(alpha).astype(np.float32)[:, None]
-    sc = scale.astype(np.float32)[:, None]
-    x = center_px[:, 0:1].astype(np.float32) + sc * (c * p[..., 0] - s * p[..., 1])
-    y = center_px[:, 1:2].astype(np.float32) + sc * (s * p[..., 0] + c * p[..., 1])
-    col, row = np.rint(x).astype(np.int32), np.rint(y).astype(np.int32)
-    valid = (np.arange(P)[None, :] < views.count[view][:, None]) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    flat = np.clip(row, 0, h - 1) * w + np.clip(col, 0, w - 1)
     B = settings.orientation_bins
-    b = np.floor((views.orientation[view, :P] + alpha.astype(np.float32)[:, None]) * np.float32(B / np.pi))
-    phi = scene.phi.reshape(-1)[(b.astype(np.int32) % B) * (h * w) + flat]
-    d = scene.depth_near.reshape(-1)[flat]
-    pred = np.float32(views.distance_m) / sc + views.rel_depth[view, :P]
+    p = views.points[view, :P] * np.float32(_focal_ratio(scene, views))  # (V, P, 2) float32
+    c, s = np.cos(alpha).astype(np.float32)[:, None], np.sin(alpha).astype(np.float32)[:, None]
+    sc = scale.astype(np.float32)[:, None]  # (S, 1)
+    rx = sc * (c * p[:, None, :, 0] - s * p[:, None, :, 1])[:, :, None]  # (V, A, S, P)
+    ry = sc * (s * p[:, None, :, 0] + c * p[:, None, :, 1])[:, :, None]
+    cx, cy = (center_px[:, k].astype(np.float32)[:, None] for k in (0, 1))  # (T, 1)
+    col = np.rint(cx + rx[..., None, :]).astype(np.int32)  # (V, A, S, T, P)
+    row = np.rint(cy + ry[..., None, :]).astype(np.int32)
+    # a negative index viewed as unsigned is past the image, so one comparison checks both sides
+    valid = (col.view(np.uint32) < w) & (row.view(np.uint32) < h)
+    valid &= (np.arange(P) < views.count[view][:, None])[:, None, None, None]
+    pixel = np.where(valid, row * w + col, h * w)  # the maps' padding entry: Φ = 0, no depth
+    b = np.floor((views.orientation[view, :P][:, None] + alpha.astype(np.float32)[:, None]) * np.float32(B / np.pi))
+    b = (b.astype(np.int32) % B)[:, :, None, None]  # (V, A, 1, 1, P)
+    flat_phi, flat_depth, hue_rows = scene.pixel_maps
+    phi = np.take(flat_phi, pixel * B + b)
+    pred = np.float32(views.distance_m) / scale.astype(np.float32)[:, None] + views.rel_depth[view, None, :P]
+    pred = np.where(np.isfinite(pred), pred, np.float32(np.nan))[:, None, :, None]  # (V, 1, S, 1, P)
     with np.errstate(invalid="ignore"):
-        kd = np.where((d > 0) & np.isfinite(pred), np.exp(-0.5 * np.square((d - pred) / settings.depth_sigma_m)), 0.0)
-    kd = np.where((d > 0) & np.isfinite(pred), kd, settings.depth_missing)
-    kc = hue_kernel(scene.hue.reshape(-1)[flat], views.hue[view, :P], settings.hue_kappa, settings.hue_missing)
-    total = np.sum(np.where(valid, phi * kd * kc, 0.0), axis=1, dtype=np.float64)
-    n = np.maximum(views.count[view], 1).astype(np.float64)
+        kd = np.exp(-0.5 * np.square((np.take(flat_depth, pixel) - pred) / settings.depth_sigma_m))
+    kd = np.nan_to_num(kd, copy=False, nan=settings.depth_missing)  # NaN: no depth at the pixel or the point
+    table = hue_kernel_table(settings.hue_kappa, settings.hue_missing)
+    kc = np.take(table, np.take(hue_rows, pixel) + hue_codes(views.hue[view, None, None, None, :P]))
+    total = np.sum((phi * kd * kc).reshape(-1, P), axis=1, dtype=np.float64).reshape(valid.shape[:-1])
+    n = np.maximum(views.count[view], 1).astype(np.float64)[:, None, None, None]
     return total / np.minimum(n, P) * np.power(n, 1.0 - settings.weight_c)
 
 
@@ -460,14 +554,12 @@ def _refine(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: SearchS
     shifts = np.stack(np.meshgrid(step3, step3, indexing="ij"), axis=-1).reshape(-1, 2)
     for _ in range(settings.refine_rounds):
         cand = _neighbours(views, best.view, reach)
-        V, A, S, T = np.meshgrid(np.arange(len(cand)), step3, step3, np.arange(len(shifts)), indexing="ij")
-        v = cand[V.ravel()]
-        alpha = best.alpha + d_alpha * A.ravel()
-        scale = np.clip(best.scale + d_sc * S.ravel(), *settings.scale)
-        centre = best.center_px[None] + d_t * shifts[T.ravel()]
-        scores = score_hypotheses(scene, views, v, alpha, scale, centre, settings)
-        i = int(np.argmax(scores))
-        best = Hypothesis(int(v[i]), float(alpha[i]), float(scale[i]), centre[i], float(scores[i]))
+        alpha = best.alpha + d_alpha * step3
+        scale = np.clip(best.scale + d_sc * step3, *settings.scale)
+        centre = best.center_px[None] + d_t * shifts
+        scores = grid_scores(scene, views, cand, alpha, scale, centre, settings)
+        vi, ai, si, ti = np.unravel_index(int(np.argmax(scores)), scores.shape)
+        best = Hypothesis(int(cand[vi]), float(alpha[ai]), float(scale[si]), centre[ti], float(scores[vi, ai, si, ti]))
         reach = (views.azimuth_step_deg, views.elevation_step_deg)
         d_alpha, d_sc, d_t = 0.5 * d_alpha, 0.5 * d_sc, 0.5 * d_t
     return best
