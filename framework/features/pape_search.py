@@ -385,8 +385,11 @@ def _coarse(scene: SceneData, views: ViewSet, settings: SearchSettings, view_ids
     cell = settings.vote_cell_px
     for offset in offsets:
         table = _vote_table(scene, views, settings, vp, len(view_ids), roll_i + offset, scales, allowed)
-        blurred = ndimage.gaussian_filter(table, (0, 0, 1.0, 1.0), truncate=2.0)
-        peaks = _peaks(blurred, scales, float(offset), cell, settings.candidates)
+        S, V, Hc, Wc = table.shape
+        table = table.reshape(S * V, Hc, Wc)
+        used = np.flatnonzero(table.any(axis=(1, 2)))  # an empty (sc, view) slice stays 0: no maximum of it
+        blurred = ndimage.gaussian_filter(table[used], (0, 1.0, 1.0), truncate=2.0)
+        peaks = _peaks(blurred, used, V, scales, float(offset), cell, settings.candidates)
         if scene.up_cam is not None and peaks:
             rolls = expected_view(scene.intrinsics, scene.up_cam, np.array([[pk[4], pk[5]] for pk in peaks]))[0]
             peaks = [
@@ -450,13 +453,17 @@ def _vote_table(
 
 
 def _peaks(
-    table: np.ndarray, scales: np.ndarray, alpha: float, cell: float, n: int
+    table: np.ndarray, slices: np.ndarray, V: int, scales: np.ndarray, alpha: float, cell: float, n: int
 ) -> list[tuple[float, int, float, float, float, float]]:
-    """(score, view column, α, sc, x, y) of the table's top spatial maxima (best over view and scale)."""
-    S, V, Hc, Wc = table.shape
-    flat = table.reshape(S * V, Hc, Wc)
-    arg = flat.argmax(axis=0)
-    best = np.take_along_axis(flat, arg[None], axis=0)[0]
+    """(score, view column, α, sc, x, y) of the table's top spatial maxima (best over view and scale).
+
+    ``table``: (K, Hc, Wc) non-negative, the (sc, view) slices ``slices`` (index ``sc · V + view``)
+    of the blurred voting table; the others are 0.
+    """
+    if len(slices) == 0:
+        return []
+    arg = table.argmax(axis=0)
+    best = np.take_along_axis(table, arg[None], axis=0)[0]
     local = (best == ndimage.maximum_filter(best, size=3)) & (best > 0)
     ys, xs = np.nonzero(local)
     if len(ys) == 0:
@@ -464,7 +471,7 @@ def _peaks(
     top = np.argsort(-best[ys, xs])[:n]
     out = []
     for y, x in zip(ys[top], xs[top], strict=True):
-        si, vi = divmod(int(arg[y, x]), V)
+        si, vi = divmod(int(slices[arg[y, x]]), V)
         out.append((float(best[y, x]), vi, alpha, float(scales[si]), (x + 0.5) * cell, (y + 0.5) * cell))
     return out
 
@@ -524,7 +531,7 @@ def grid_scores(
     pred = np.where(np.isfinite(pred), pred, np.float32(np.nan))[:, None, :, None]  # (V, 1, S, 1, P)
     with np.errstate(invalid="ignore"):
         kd = np.exp(-0.5 * np.square((np.take(flat_depth, pixel) - pred) / settings.depth_sigma_m))
-    kd = np.nan_to_num(kd, copy=False, nan=settings.depth_missing)  # NaN: no depth at the pixel or the point
+    np.copyto(kd, np.float32(settings.depth_missing), where=np.isnan(kd))  # NaN: no depth at the pixel or point
     table = hue_kernel_table(settings.hue_kappa, settings.hue_missing)
     kc = np.take(table, np.take(hue_rows, pixel) + hue_codes(views.hue[view, None, None, None, :P]))
     total = np.sum((phi * kd * kc).reshape(-1, P), axis=1, dtype=np.float64).reshape(valid.shape[:-1])
@@ -614,13 +621,20 @@ def hypothesis_region(scene: SceneData, views: ViewSet, hyp: Hypothesis) -> tupl
     return warped[r0:r1, c0:c1] > 0, np.array([x0 + c0, y0 + r0, x0 + c1, y0 + r1])
 
 
-def _edge_distance(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: SearchSettings) -> float:
+def _edge_distance(
+    scene: SceneData,
+    views: ViewSet,
+    hyp: Hypothesis,
+    settings: SearchSettings,
+    silhouette: tuple[np.ndarray, np.ndarray],
+) -> float:
     """Eq. 9 for edges: the view's edges the scene lacks plus the scene's edges the view lacks, over the view's count.
 
     A view point counts as missing by its distance to the nearest scene edge, truncated at
     ``edge_truncation_px`` and divided by it (a directed chamfer distance); a scene edge
     pixel inside the silhouette (shrunk by the truncation distance) and farther than it from every
-    view point counts as extra: the texture a textureless part does not have.
+    view point counts as extra: the texture a textureless part does not have. ``silhouette``:
+    :func:`hypothesis_region` of ``hyp``.
     """
     q = _view_points(scene, views, hyp)
     n = len(q)
@@ -630,7 +644,7 @@ def _edge_distance(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: 
     tr = settings.edge_truncation_px
     near = np.minimum(scene.edge_dt[row[inside], col[inside]], tr) / tr
     missing = float(near.sum() + np.count_nonzero(~inside))
-    region, (x0, y0, x1, y1) = hypothesis_region(scene, views, hyp)
+    region, (x0, y0, x1, y1) = silhouette
     extra = 0.0
     if region.size:
         core = cv2.erode(region.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=int(tr)) > 0
@@ -656,7 +670,8 @@ def cue_distances(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: S
     if not mask.any() or n == 0:
         out[0] = 1.0  # nothing of the view to compare: the worst edge distance
         return out
-    out[0] = _edge_distance(scene, views, hyp, settings)
+    silhouette = hypothesis_region(scene, views, hyp)
+    out[0] = _edge_distance(scene, views, hyp, settings, silhouette)
     # intensity: mean absolute difference of the mean-normalised grey levels on the view's mask
     g_s = _warp(scene.grey, M, S).astype(np.float64)[mask]
     g_v = views.cue_grey[v].astype(np.float64)[mask]
@@ -669,7 +684,7 @@ def cue_distances(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: S
     if ok.sum() >= max(5, 0.2 * mask.sum()):
         hyp.distance_m = float(np.median(d_s[ok] - rel[ok]))
         inside = _depth_distance(d_s[ok] - rel[ok], np.argwhere(mask)[ok], settings.depth_truncation_m)
-        region, box = hypothesis_region(scene, views, hyp)
+        region, box = silhouette
         step = _silhouette_step(scene, region, box, settings) if region.size else float("nan")
         out[2] = inside if np.isnan(step) else 0.5 * (inside + step)
         # normals: the view's normals turned by the hypothesis against the scene's
