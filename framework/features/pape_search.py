@@ -109,8 +109,7 @@ class SceneData:
     Attributes:
         edges: every edge feature; particles: the ``L`` Monte-Carlo particles among them.
         particle_bins: (L,) orientation bin of each particle.
-        phi: (H, W, B) float32 orientation density of the edges (eq. 1), saturated to [0, 1); pixel-major,
-            so that the precision search's gathers of nearby points stay in cache.
+        phi: (H, W, B) float32 orientation density of the edges (eq. 1), saturated to [0, 1).
         depth_near: (H, W) nearer-side depth, 0 = none; depth: (H, W) the raw depth.
         hue: (H, W) float32 hue, NaN where grey; grey: (H, W) uint8; normals: (H, W, 3) float32.
         edge_dt: (H, W) float32 distance to the nearest edge pixel, px.
@@ -129,9 +128,9 @@ class SceneData:
     grey: np.ndarray
     normals: np.ndarray
     edge_dt: np.ndarray
+    pixel_maps: tuple[np.ndarray, np.ndarray, np.ndarray]
     intrinsics: CameraIntrinsics
     up_cam: np.ndarray | None = None
-    pixel_maps: tuple[np.ndarray, np.ndarray, np.ndarray] = ()
 
 
 def _pixel_maps(
