@@ -197,10 +197,10 @@ class DepthClusterDetector(Detector):
             description="cost of one more object when regrouping, in size misfit × the smallest cluster's area",
         )
         unexplained_cost: float = Field(
-            1.5, ge=0, description="cost of leaving a piece too small for any object out of every group (regrouping)"
+            1.5, ge=0, description="cost of leaving a piece that fits no model out of every group (regrouping), per px"
         )
         clutter_cost: float = Field(
-            0.2, ge=0, description="cost of leaving a piece of no model's colours out of every group (regrouping)"
+            0.2, ge=0, description="cost of leaving a piece of the background's colours out of every group, per px"
         )
         normal_edge_deg: float = Field(
             30.0, gt=0, le=180, description="normal change between 3-px cells that cuts a rejected cluster, deg"
@@ -369,8 +369,9 @@ class DepthClusterDetector(Detector):
             fit = self._fit(pts, counts, models, background)
             if fit.obj_id is not None:
                 return fit.cost, fit, True
-            # a piece too small for any object belongs to one; a piece of the wrong colour is clutter
-            return (p.unexplained_cost if fit.reason == "rejected by size" else p.clutter_cost), fit, False
+            # a piece of the background's colours is background; any other belongs to an object (a known
+            # one, whose print the camera renders off its albedo, or an unknown one)
+            return (p.clutter_cost if fit.reason == "the colour of the background" else p.unexplained_cost), fit, False
 
         out = []
         groups = regroup_fragments(frags, cost, group_cost_px=p.group_cost * min_area)
