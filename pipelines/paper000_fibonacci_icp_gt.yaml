@@ -11,11 +11,13 @@ description: >
   Then the pose or one of its geometric twins (a box turned 180°, a can about its axis) is chosen
   by the model's print against the image (posekit's twin verification; without colours it flags
   the ambiguity).
+  The multi-start's choice is two-sided: a candidate must also explain at least 0.97 x the best one's share of
+  the object's mask pixels (posekit's relative_explained; a flipped tool leaves its real head unexplained).
 nodes:
   detect: {uses: detectors.ground_truth}
   init:   {uses: estimators.bbox_center, inputs: [detect]}
   refine: {uses: refiners.multistart_icp, inputs: [init], params: {base: refiners.projective_icp, starts: fibonacci, n: 24,
                   start_position: mask_centroid, centroid_push: 0.25,
-                  lattice: mask_axis}}
+                  lattice: mask_axis, relative_explained: 0.97}}
   verify: {uses: refiners.twin_verification, inputs: [refine]}
   grasp:  {uses: graspers.principal_axis, inputs: [verify], params: {max_width_m: 0.12}}

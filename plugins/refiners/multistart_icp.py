@@ -26,12 +26,15 @@ from posekit.registration import (
     ProjectiveIcpSettings,
     ProjectiveRefiner,
     ScenePyramid,
+    build_scene_pyramid,
     detection_mask,
     explained_fraction,
+    hypothesis_window,
     level_mask,
     projective_icp_batch,
     score_poses,
     unchanged_hypothesis,
+    window_radius,
 )
 from posekit.stages import Models, Refiner, StageParams
 from posekit.types import Frame, ObjectModel, PoseDiagnostics, PoseHypothesis
@@ -572,11 +575,30 @@ class MultiStartICP(Refiner):
             iters = np.concatenate([[s_iters], iters])
             conv = np.concatenate([[s_conv is not False], conv])
             labels = np.concatenate([[-1], labels])
-        best, guard = select_start(errors, ratios, self.guard, p.relative_inlier_fraction)
+        explained = None
+        if p.relative_explained > 0:
+            scene = self._scoring_scene(frame, model, hyp, poses)
+            explained = None if scene is None else self._explained(scene, model, poses, hyp)
+        best, guard = select_start(
+            errors, ratios, self.guard, p.relative_inlier_fraction, explained, p.relative_explained
+        )
         return self._finish(
             hyp, poses[best], float(errors[best]), float(ratios[best]), int(iters[best]), bool(conv[best]), guard,
             e_single=e0 if np.isfinite(e0) else None, start_index=int(labels[best]), n_starts=len(starts),
+            explained=None if explained is None else float(explained[best]),
         )  # fmt: skip
+
+    def _scoring_scene(
+        self, frame: Frame, model: ObjectModel, hyp: PoseHypothesis, poses: np.ndarray
+    ) -> ScenePyramid | None:
+        """A scene pyramid over ``poses`` (C, 4, 4) for the explained share of a base that has none (the
+        peers' ICPs): the projective machinery's window and levels, the detection mask as the region."""
+        icp = self.icp_params
+        centre, radius = window_radius(model, icp.window_margin_m)
+        win = hypothesis_window(frame.intrinsics, poses, centre, radius, align=2 ** (icp.levels - 1))
+        if win is None or frame.depth is None:
+            return None
+        return build_scene_pyramid(frame.depth, frame.intrinsics, icp.levels, window=win)
 
 
 def _best(result: IcpBatchResult, guard: float, relative: float, keep: int) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""refiners.multistart_icp ``lattice: mask_axis``: the start set turned to the mask's long axis."""
+"""refiners.multistart_icp: the start set turned to the mask's long axis (``lattice: mask_axis``), and the
+two-sided choice (``relative_explained``)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,13 @@ import trimesh
 
 from posekit.geometry.render import render_scene
 from posekit.geometry.se3 import look_at
-from posekit.plugins.refiners.multistart_icp import elongated_axis, fibonacci_rotations, mask_axis_lattice
-from posekit.types import CameraIntrinsics, Frame, ObjectModel
+from posekit.plugins.refiners.multistart_icp import (
+    MultiStartICP,
+    elongated_axis,
+    fibonacci_rotations,
+    mask_axis_lattice,
+)
+from posekit.types import CameraIntrinsics, Detection, Frame, ObjectModel, PoseHypothesis
 
 INTR = CameraIntrinsics(fx=500.0, fy=500.0, cx=159.5, cy=119.5, width=320, height=240)
 
@@ -52,3 +58,14 @@ def test_a_model_that_is_not_elongated_keeps_its_lattice() -> None:
     rotations = fibonacci_rotations(24, 4, rng=np.random.default_rng(0))
     np.testing.assert_array_equal(mask_axis_lattice(rotations, cube, frame, mask), rotations)
     np.testing.assert_array_equal(mask_axis_lattice(rotations, _bar(), frame, None), rotations)
+
+
+def test_a_peer_base_gets_the_two_sided_choice_too() -> None:
+    bar = _bar()
+    frame, mask, pose = _frame(bar, 35.0)
+    det = Detection(obj_id=1, score=1.0, bbox_xyxy=np.array([0.0, 0.0, 320.0, 240.0]), mask=mask)
+    hyp = PoseHypothesis(obj_id=1, cam_from_obj=pose, score=1.0, detection=det)
+    stage = MultiStartICP({"base": "refiners.open3d_icp", "n": 2, "roll_samples": 1, "relative_explained": 0.97})
+    (out,) = stage.refine(frame=frame, hypotheses=[hyp], models={1: bar})
+    assert out.diagnostics.extra["n_starts"] > 0  # the starts ran (the exact start was not taken as converged)
+    assert 0.9 < out.diagnostics.extra["explained"] <= 1.0
