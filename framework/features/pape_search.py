@@ -88,6 +88,8 @@ class SearchSettings:
     candidates: int = 24
     refine_rounds: int = 4
     refine_points: int = 200
+    preempt_points: int = 64  # K: the precision search ranks its grid on K points first (0: off)
+    preempt_cells: int = 96  # M: and scores only the best M cells on all points (0: off)
     canny: tuple[float, float] = (50.0, 100.0)
     edge_truncation_px: float = 8.0
     depth_truncation_m: float = 0.03
@@ -251,44 +253,75 @@ def grid_scores(
     scale: np.ndarray,
     center_px: np.ndarray,
     settings: SearchSettings,
+    points: int | None = None,
 ) -> np.ndarray:
-    """(V, A, S, T) eq. 3–4 similarity of every hypothesis of a grid, with every stored point of each view.
+    """(V, A, S, T) eq. 3–4 similarity of every hypothesis of a grid, with the first stored points of each view.
 
     What depends on the view, ``α`` and ``sc`` only (the turned and scaled points, orientation bins,
     predicted depths) is computed once for all the grid's ``t``.
 
     Args:
         view, alpha, scale: (V,) view indices, (A,) rad, (S,) ``sc``; center_px: (T, 2).
+        points: how many of each view's points (its first, in their random order); default ``refine_points``.
     """
+    P = min(views.points.shape[1], settings.refine_points if points is None else points)
+    similarity, centre = _grid_axes(view, alpha, scale, center_px)
+    return _normalised(views, settings, similarity[0], _point_sums(scene, views, settings, similarity, centre, 0, P), P)
+
+
+def _grid_axes(
+    view: np.ndarray, alpha: np.ndarray, scale: np.ndarray, center_px: np.ndarray
+) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """A grid's (V,), (A,), (S,) and (T, 2) values as :func:`_point_sums`'s arguments, broadcasting to (V, A, S, T)."""
+    x, y = (center_px[:, k][None, None, None, :] for k in (0, 1))
+    return (view[:, None, None, None], alpha[None, :, None, None], scale[None, None, :, None]), (x, y)
+
+
+def _normalised(views: ViewSet, settings: SearchSettings, view: np.ndarray, total: np.ndarray, P: int) -> np.ndarray:
+    """Eq. 3–4's score from the sum over a view's first ``P`` points: their mean, times ``n^(1−c)`` of its ``n``."""
+    n = np.maximum(views.count[view], 1).astype(np.float64)
+    return total / np.minimum(n, P) * np.power(n, 1.0 - settings.weight_c)
+
+
+def _point_sums(
+    scene: SceneData,
+    views: ViewSet,
+    settings: SearchSettings,
+    similarity: tuple[np.ndarray, np.ndarray, np.ndarray],
+    centre: tuple[np.ndarray, np.ndarray],
+    lo: int,
+    hi: int,
+) -> np.ndarray:
+    """Sum of eq. 3's kernel products over the view points ``lo:hi`` of hypotheses broadcast together (shape X).
+
+    Args:
+        similarity: view indices (int), ``α`` (rad) and ``sc``; centre: ``t``'s x and y, px.
+    """
+    view, alpha, scale = similarity
     h, w = scene.depth.shape
-    P = min(views.points.shape[1], settings.refine_points)
     B = settings.orientation_bins
-    p = views.points[view, :P] * np.float32(focal_ratio(scene, views))  # (V, P, 2) float32
-    c, s = np.cos(alpha).astype(np.float32)[:, None], np.sin(alpha).astype(np.float32)[:, None]
-    sc = scale.astype(np.float32)[:, None]  # (S, 1)
-    rx = sc * (c * p[:, None, :, 0] - s * p[:, None, :, 1])[:, :, None]  # (V, A, S, P)
-    ry = sc * (s * p[:, None, :, 0] + c * p[:, None, :, 1])[:, :, None]
-    cx, cy = (center_px[:, k].astype(np.float32)[:, None] for k in (0, 1))  # (T, 1)
-    col = np.rint(cx + rx[..., None, :]).astype(np.int32)  # (V, A, S, T, P)
-    row = np.rint(cy + ry[..., None, :]).astype(np.int32)
+    p = views.points[view, lo:hi] * np.float32(focal_ratio(scene, views))  # (..., P, 2) float32
+    c, s = (f(alpha).astype(np.float32)[..., None] for f in (np.cos, np.sin))
+    sc = scale.astype(np.float32)[..., None]
+    rx = sc * (c * p[..., 0] - s * p[..., 1])  # (..., P): on the view, α and sc axes of X only
+    ry = sc * (s * p[..., 0] + c * p[..., 1])
+    col = np.rint(centre[0].astype(np.float32)[..., None] + rx).astype(np.int32)  # (X..., P)
+    row = np.rint(centre[1].astype(np.float32)[..., None] + ry).astype(np.int32)
     # a negative index viewed as unsigned is past the image, so one comparison checks both sides
     valid = (col.view(np.uint32) < w) & (row.view(np.uint32) < h)
-    valid &= (np.arange(P) < views.count[view][:, None])[:, None, None, None]
+    valid &= np.arange(lo, hi) < views.count[view][..., None]
     pixel = np.where(valid, row * w + col, h * w)  # the maps' padding entry: Φ = 0, no depth
-    b = np.floor((views.orientation[view, :P][:, None] + alpha.astype(np.float32)[:, None]) * np.float32(B / np.pi))
-    b = (b.astype(np.int32) % B)[:, :, None, None]  # (V, A, 1, 1, P)
+    b = np.floor((views.orientation[view, lo:hi] + alpha.astype(np.float32)[..., None]) * np.float32(B / np.pi))
     flat_phi, flat_depth, hue_rows = scene.pixel_maps
-    phi = np.take(flat_phi, pixel * B + b)
-    pred = np.float32(views.distance_m) / scale.astype(np.float32)[:, None] + views.rel_depth[view, None, :P]
-    pred = np.where(np.isfinite(pred), pred, np.float32(np.nan))[:, None, :, None]  # (V, 1, S, 1, P)
+    phi = np.take(flat_phi, pixel * B + b.astype(np.int32) % B)
+    pred = np.float32(views.distance_m) / scale.astype(np.float32)[..., None] + views.rel_depth[view, lo:hi]
+    pred = np.where(np.isfinite(pred), pred, np.float32(np.nan))
     with np.errstate(invalid="ignore"):
         kd = np.exp(-0.5 * np.square((np.take(flat_depth, pixel) - pred) / settings.depth_sigma_m))
     np.copyto(kd, np.float32(settings.depth_missing), where=np.isnan(kd))  # NaN: no depth at the pixel or point
     table = hue_kernel_table(settings.hue_kappa, settings.hue_missing)
-    kc = np.take(table, np.take(hue_rows, pixel) + hue_codes(views.hue[view, None, None, None, :P]))
-    total = np.sum((phi * kd * kc).reshape(-1, P), axis=1, dtype=np.float64).reshape(valid.shape[:-1])
-    n = np.maximum(views.count[view], 1).astype(np.float64)[:, None, None, None]
-    return total / np.minimum(n, P) * np.power(n, 1.0 - settings.weight_c)
+    kc = np.take(table, np.take(hue_rows, pixel) + hue_codes(views.hue[view, lo:hi]))
+    return np.sum((phi * kd * kc).reshape(-1, hi - lo), axis=1, dtype=np.float64).reshape(valid.shape[:-1])
 
 
 def _neighbours(views: ViewSet, v: int, reach_deg: tuple[float, float]) -> np.ndarray:
@@ -297,6 +330,36 @@ def _neighbours(views: ViewSet, v: int, reach_deg: tuple[float, float]) -> np.nd
     del_ = np.abs(views.elevation_deg - views.elevation_deg[v])
     near = (views.rest == views.rest[v]) & (daz <= reach_deg[0] + 1e-3) & (del_ <= reach_deg[1] + 1e-3)
     return np.flatnonzero(near)
+
+
+def _best_cell(
+    scene: SceneData,
+    views: ViewSet,
+    grid: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    settings: SearchSettings,
+) -> tuple[tuple[int, int, int, int], float]:
+    """The (view, α, sc, t) indices of the best hypothesis of a :func:`grid_scores` grid on all points, and its score.
+
+    With ``preempt_points`` K and ``preempt_cells`` M (neither 0), every cell is first scored on
+    its view's first K points and only the best M on the others too; otherwise every cell on all.
+    """
+    K, M = settings.preempt_points, settings.preempt_cells
+    P = min(views.points.shape[1], settings.refine_points)
+    shape = tuple(len(g) for g in grid)
+    if K <= 0 or M <= 0 or K >= P or M >= math.prod(shape):
+        scores = grid_scores(scene, views, *grid, settings)
+        cell = np.unravel_index(int(np.argmax(scores)), shape)
+        return tuple(int(i) for i in cell), float(scores[cell])
+    similarity, centre = _grid_axes(*grid)
+    first = np.broadcast_to(_point_sums(scene, views, settings, similarity, centre, 0, K), shape).reshape(-1)
+    ranked = _normalised(views, settings, np.repeat(grid[0], first.size // shape[0]), first, K)
+    keep = np.sort(np.argpartition(-ranked, M - 1)[:M])  # ascending: ties go to the first cell, as in argmax
+    vi, ai, si, ti = np.unravel_index(keep, shape)
+    view, alpha, scale, xy = grid
+    rest = _point_sums(scene, views, settings, (view[vi], alpha[ai], scale[si]), (xy[ti, 0], xy[ti, 1]), K, P)
+    full = _normalised(views, settings, view[vi], first[keep] + rest, P)
+    k = int(np.argmax(full))
+    return (int(vi[k]), int(ai[k]), int(si[k]), int(ti[k])), float(full[k])
 
 
 def _refine(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: SearchSettings) -> Hypothesis:
@@ -316,9 +379,8 @@ def _refine(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: SearchS
         alpha = best.alpha + d_alpha * step3
         scale = np.clip(best.scale + d_sc * step3, *settings.scale)
         centre = best.center_px[None] + d_t * shifts
-        scores = grid_scores(scene, views, cand, alpha, scale, centre, settings)
-        vi, ai, si, ti = np.unravel_index(int(np.argmax(scores)), scores.shape)
-        best = Hypothesis(int(cand[vi]), float(alpha[ai]), float(scale[si]), centre[ti], float(scores[vi, ai, si, ti]))
+        (vi, ai, si, ti), score = _best_cell(scene, views, (cand, alpha, scale, centre), settings)
+        best = Hypothesis(int(cand[vi]), float(alpha[ai]), float(scale[si]), centre[ti], score)
         reach = (views.azimuth_step_deg, views.elevation_step_deg)
         d_alpha, d_sc, d_t = 0.5 * d_alpha, 0.5 * d_sc, 0.5 * d_t
     return best

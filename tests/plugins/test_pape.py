@@ -12,7 +12,7 @@ import pytest
 from posekit.datasets.objects import get_object
 from posekit.datasets.synth.synthesizer import Synthesizer
 from posekit.errors import ConfigError, InputError
-from posekit.features import pape_model, pape_search, pape_views
+from posekit.features import pape_coarse, pape_model, pape_search, pape_views
 from posekit.features.pape import (
     confidence_rate,
     depth_kernel,
@@ -97,8 +97,9 @@ def test_view_set_round_trip_and_bad_meshes() -> None:
         pape_views.render_views(dataclasses.replace(model, faces=np.zeros((0, 3), np.int64)), FAST_GRID)
 
 
-def test_search_recovers_a_rendered_view() -> None:
-    """A training view rendered farther away and off-centre is found at its view, scale and place."""
+@pytest.fixture(scope="module")
+def rendered_view():
+    """A chair-back training view rendered farther away and off-centre: (model, views, pose, rgb, depth, intr)."""
     from posekit.datasets.shaded import shade_render, shot_lights
     from posekit.datasets.textures import sensor_rgb
     from posekit.geometry.render import ModelRenderer
@@ -114,6 +115,12 @@ def test_search_recovers_a_rendered_view() -> None:
     lights, ambient = shot_lights(None, False)
     rgb = sensor_rgb(shade_render(model, out, intr, pose[:3, :3], lights, ambient), np.random.default_rng(0), noise=0.0)
     depth = np.where(out.depth > 0, out.depth, 3.0).astype(np.float32)
+    return model, views, pose, rgb, depth, intr
+
+
+def test_search_recovers_a_rendered_view(rendered_view) -> None:
+    """The rendered view is found at its view, scale and place."""
+    model, views, pose, rgb, depth, intr = rendered_view
     settings = pape_search.SearchSettings(candidates=6)
     scene = pape_search.prepare_scene(rgb, depth, intr, settings, np.random.default_rng(0))
     best = pape_search.search_object(scene, views, settings)[0]
@@ -122,6 +129,58 @@ def test_search_recovers_a_rendered_view() -> None:
     cos = (np.trace(found[:3, :3].T @ pose[:3, :3]) - 1) / 2
     assert math.degrees(math.acos(np.clip(cos, -1, 1))) < 8.0
     assert best.confidence > 0.8
+
+
+def _exhaustive_refine(scene, views, hyp, settings):
+    """The precision search without the preemptive pass: every grid cell scored on all points."""
+    reach = (1.5 * views.azimuth_step_deg, 1.5 * views.elevation_step_deg)
+    d_alpha, d_sc, d_t = (
+        math.radians(0.5 * settings.alpha_step_deg),
+        0.5 * settings.scale_step,
+        0.75 * settings.vote_cell_px,
+    )
+    step3 = np.array([-1.0, 0.0, 1.0])
+    shifts = np.stack(np.meshgrid(step3, step3, indexing="ij"), axis=-1).reshape(-1, 2)
+    best = hyp
+    for _ in range(settings.refine_rounds):
+        cand = pape_search._neighbours(views, best.view, reach)
+        alpha = best.alpha + d_alpha * step3
+        scale = np.clip(best.scale + d_sc * step3, *settings.scale)
+        centre = best.center_px[None] + d_t * shifts
+        scores = pape_search.grid_scores(scene, views, cand, alpha, scale, centre, settings)
+        vi, ai, si, ti = np.unravel_index(int(np.argmax(scores)), scores.shape)
+        best = pape_search.Hypothesis(int(cand[vi]), alpha[ai], scale[si], centre[ti], scores[vi, ai, si, ti])
+        reach = (views.azimuth_step_deg, views.elevation_step_deg)
+        d_alpha, d_sc, d_t = 0.5 * d_alpha, 0.5 * d_sc, 0.5 * d_t
+    return best
+
+
+def test_preemptive_pass_off_is_the_exhaustive_precision_search(rendered_view) -> None:
+    """K = 0 or M = 0 gives exactly the exhaustive search; with the pass on, the kept cells are scored exactly."""
+    _, views, _, rgb, depth, intr = rendered_view
+    settings = pape_search.SearchSettings(candidates=6)
+    scene = pape_search.prepare_scene(rgb, depth, intr, settings, np.random.default_rng(0))
+    peaks = pape_coarse.coarse_search(scene, views, settings, np.flatnonzero(views.coarse))
+    hyps = [pape_search.Hypothesis(v, a, sc, np.array([x, y]), score) for score, v, a, sc, x, y in peaks]
+    assert len(hyps) == 6
+    for off in ({"preempt_points": 0}, {"preempt_cells": 0}):
+        plain = dataclasses.replace(settings, **off)
+        for h in hyps:
+            got, want = pape_search._refine(scene, views, h, plain), _exhaustive_refine(scene, views, h, plain)
+            assert (got.view, got.alpha, got.scale, got.score) == (want.view, want.alpha, want.scale, want.score)
+            np.testing.assert_array_equal(got.center_px, want.center_px)
+    # with the pass on, a grid's chosen cell is the best of its M cells on all points, scored as the grid would be
+    h = hyps[0]
+    cand = pape_search._neighbours(views, h.view, (views.azimuth_step_deg, views.elevation_step_deg))
+    step3 = np.array([-1.0, 0.0, 1.0])
+    grid = (cand, h.alpha + 0.1 * step3, h.scale + 0.05 * step3, h.center_px[None] + 3.0 * np.stack([step3, step3], 1))
+    full = pape_search.grid_scores(scene, views, *grid, settings)
+    first = pape_search.grid_scores(scene, views, *grid, settings, points=settings.preempt_points)
+    for m in (1, 5, full.size - 1):
+        cell, score = pape_search._best_cell(scene, views, grid, dataclasses.replace(settings, preempt_cells=m))
+        kept = np.argsort(-first.ravel(), kind="stable")[:m]
+        assert np.ravel_multi_index(cell, full.shape) == kept[np.argmax(full.ravel()[kept])]
+        assert score == pytest.approx(full[cell], rel=1e-9)
 
 
 @pytest.fixture(scope="module")
