@@ -270,7 +270,7 @@ def find_objects(
     settings = params.settings()
     found: list[tuple[int, Hypothesis]] = []
     for oid, vs in views.items():
-        found.extend((oid, h) for h in search_object(scene, vs, settings) if h.confidence >= threshold)
+        found.extend((oid, h) for h in search_object(scene, vs, settings, min_confidence=threshold))
     found.sort(key=lambda item: -item[1].confidence)
     h, w = scene.depth.shape
     kept: list[PapeMatch] = []

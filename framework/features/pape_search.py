@@ -470,10 +470,13 @@ def _edge_distance(
     return (missing + extra) / max(n, 1)
 
 
-def cue_distances(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: SearchSettings) -> np.ndarray:
+def cue_distances(
+    scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: SearchSettings, min_confidence: float = 0.0
+) -> np.ndarray:
     """(4,) edge, intensity, depth and normal distances of ``hyp`` (:data:`CUES`; NaN: not measurable).
 
-    Also sets ``hyp.distance_m`` from the depth cue.
+    Also sets ``hyp.distance_m`` from the depth cue. Once the cues measured hold eq. 7's confidence
+    below ``min_confidence`` (a NaN cue counts 1, the most any can), the others are left NaN.
     """
     v = hyp.view
     S = views.cue_mask.shape[1]
@@ -486,11 +489,15 @@ def cue_distances(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: S
         return out
     silhouette = hypothesis_region(scene, views, hyp)
     out[0] = _edge_distance(scene, views, hyp, settings, silhouette)
+    if _confidence(out, settings) < min_confidence:
+        return out
     # intensity: mean absolute difference of the mean-normalised grey levels on the view's mask
     g_s = _warp(scene.grey, M, S).astype(np.float64)[mask]
     g_v = views.cue_grey[v].astype(np.float64)[mask]
     if g_s.mean() > 1.0 and g_v.mean() > 1.0:
         out[1] = float(np.mean(np.abs(g_s / g_s.mean() - g_v / g_v.mean())))
+    if _confidence(out, settings) < min_confidence:
+        return out
     # depth: the scene's depth against the view's relative depth at the fitted distance
     d_s = _warp(scene.depth, M, S, nearest=True)[mask].astype(np.float64)
     rel = views.cue_depth[v].astype(np.float64)[mask]
@@ -510,6 +517,11 @@ def cue_distances(scene: SceneData, views: ViewSet, hyp: Hypothesis, settings: S
             cos = np.clip(np.sum(n_s[good] * n_v[good], axis=1), 0.0, 1.0)
             out[3] = float(1.0 - cos.mean())
     return out
+
+
+def _confidence(cues: np.ndarray, settings: SearchSettings) -> float:
+    """Eq. 7's confidence rate of (4,) cue distances (NaN: left out)."""
+    return float(confidence_rate(cues, np.asarray(settings.cue_offset), np.asarray(settings.cue_slope)))
 
 
 def _depth_distance(offset_m: np.ndarray, pixels: np.ndarray, truncation_m: float) -> float:
@@ -589,9 +601,17 @@ def hypothesis_pose(scene: SceneData, views: ViewSet, hyp: Hypothesis, model_cen
 
 
 def search_object(
-    scene: SceneData, views: ViewSet, settings: SearchSettings, *, coarse_only: bool = False
+    scene: SceneData,
+    views: ViewSet,
+    settings: SearchSettings,
+    *,
+    coarse_only: bool = False,
+    min_confidence: float = 0.0,
 ) -> list[Hypothesis]:
-    """The object's hypotheses, refined and with their confidence (eq. 7), best first."""
+    """The object's hypotheses, refined and with their confidence (eq. 7), best first.
+
+    Those below ``min_confidence`` are left out, their cues measured only until that is certain.
+    """
     if len(scene.particles) == 0:
         return []
     peaks = coarse_search(scene, views, settings, np.flatnonzero(views.coarse))
@@ -599,7 +619,8 @@ def search_object(
     if not coarse_only:
         hyps = [_refine(scene, views, h, settings) for h in hyps]
     for h in hyps:
-        h.cues = cue_distances(scene, views, h, settings)
-        h.confidence = float(confidence_rate(h.cues, np.asarray(settings.cue_offset), np.asarray(settings.cue_slope)))
+        h.cues = cue_distances(scene, views, h, settings, min_confidence)
+        h.confidence = _confidence(h.cues, settings)
+    hyps = [h for h in hyps if h.confidence >= min_confidence]
     hyps.sort(key=lambda h: -h.confidence)
     return hyps

@@ -131,6 +131,22 @@ def test_search_recovers_a_rendered_view(rendered_view) -> None:
     assert best.confidence > 0.8
 
 
+def test_min_confidence_leaves_out_exactly_the_hypotheses_below_it(rendered_view) -> None:
+    """The cues stop early only for hypotheses that stay below the threshold: the others are untouched."""
+    _, views, _, rgb, depth, intr = rendered_view
+    settings = pape_search.SearchSettings(candidates=6)
+    scene = pape_search.prepare_scene(rgb, depth, intr, settings, np.random.default_rng(0))
+    every = pape_search.search_object(scene, views, settings)
+    kept = pape_search.search_object(scene, views, settings, min_confidence=0.5)
+    assert 0 < len(kept) < len(every)
+    above = [h for h in every if h.confidence >= 0.5]
+    assert [(h.view, h.alpha, h.scale, h.confidence, h.distance_m) for h in kept] == [
+        (h.view, h.alpha, h.scale, h.confidence, h.distance_m) for h in above
+    ]
+    for a, b in zip(kept, above, strict=True):
+        np.testing.assert_array_equal(a.cues, b.cues)
+
+
 def _exhaustive_refine(scene, views, hyp, settings):
     """The precision search without the preemptive pass: every grid cell scored on all points."""
     reach = (1.5 * views.azimuth_step_deg, 1.5 * views.elevation_step_deg)
