@@ -303,25 +303,41 @@ def _point_sums(
     p = views.points[view, lo:hi] * np.float32(focal_ratio(scene, views))  # (..., P, 2) float32
     c, s = (f(alpha).astype(np.float32)[..., None] for f in (np.cos, np.sin))
     sc = scale.astype(np.float32)[..., None]
-    rx = sc * (c * p[..., 0] - s * p[..., 1])  # (..., P): on the view, α and sc axes of X only
-    ry = sc * (s * p[..., 0] + c * p[..., 1])
-    col = np.rint(centre[0].astype(np.float32)[..., None] + rx).astype(np.int32)  # (X..., P)
-    row = np.rint(centre[1].astype(np.float32)[..., None] + ry).astype(np.int32)
+    # in place where an array is (X..., P): these are the large ones
+    col = np.add(centre[0].astype(np.float32)[..., None], sc * (c * p[..., 0] - s * p[..., 1]))
+    row = np.add(centre[1].astype(np.float32)[..., None], sc * (s * p[..., 0] + c * p[..., 1]))
+    col, row = (np.rint(a, out=a).astype(np.int32) for a in (col, row))
     # a negative index viewed as unsigned is past the image, so one comparison checks both sides
-    valid = (col.view(np.uint32) < w) & (row.view(np.uint32) < h)
-    valid &= np.arange(lo, hi) < views.count[view][..., None]
-    pixel = np.where(valid, row * w + col, h * w)  # the maps' padding entry: Φ = 0, no depth
-    b = np.floor((views.orientation[view, lo:hi] + alpha.astype(np.float32)[..., None]) * np.float32(B / np.pi))
+    valid = col.view(np.uint32) < w
+    valid &= row.view(np.uint32) < h
+    count = views.count[view]
+    if np.any(count < hi):  # padding slots among the points
+        valid &= np.arange(lo, hi) < count[..., None]
+    row *= w
+    row += col
+    pixel = np.where(valid, row, h * w)  # the maps' padding entry: Φ = 0, no depth
+    b = views.orientation[view, lo:hi] + alpha.astype(np.float32)[..., None]
+    b *= np.float32(B / np.pi)
+    bins = np.floor(b, out=b).astype(np.int32)
+    bins %= B
     flat_phi, flat_depth, hue_rows = scene.pixel_maps
-    phi = np.take(flat_phi, pixel * B + b.astype(np.int32) % B)
+    index = pixel * B
+    index += bins
+    out = np.take(flat_phi, index)
     pred = np.float32(views.distance_m) / scale.astype(np.float32)[..., None] + views.rel_depth[view, lo:hi]
-    pred = np.where(np.isfinite(pred), pred, np.float32(np.nan))
+    kd = np.take(flat_depth, pixel)
+    kd -= np.where(np.isfinite(pred), pred, np.float32(np.nan))
+    kd /= np.float32(settings.depth_sigma_m)
+    np.square(kd, out=kd)
+    kd *= np.float32(-0.5)
     with np.errstate(invalid="ignore"):
-        kd = np.exp(-0.5 * np.square((np.take(flat_depth, pixel) - pred) / settings.depth_sigma_m))
+        np.exp(kd, out=kd)
     np.copyto(kd, np.float32(settings.depth_missing), where=np.isnan(kd))  # NaN: no depth at the pixel or point
-    table = hue_kernel_table(settings.hue_kappa, settings.hue_missing)
-    kc = np.take(table, np.take(hue_rows, pixel) + hue_codes(views.hue[view, lo:hi]))
-    return np.sum((phi * kd * kc).reshape(-1, hi - lo), axis=1, dtype=np.float64).reshape(valid.shape[:-1])
+    out *= kd
+    hue = np.take(hue_rows, pixel)
+    hue += hue_codes(views.hue[view, lo:hi])
+    out *= np.take(hue_kernel_table(settings.hue_kappa, settings.hue_missing), hue)
+    return np.sum(out.reshape(-1, hi - lo), axis=1, dtype=np.float64).reshape(valid.shape[:-1])
 
 
 def _neighbours(views: ViewSet, v: int, reach_deg: tuple[float, float]) -> np.ndarray:
