@@ -335,7 +335,7 @@ def _point_sums(
     np.copyto(kd, np.float32(settings.depth_missing), where=np.isnan(kd))  # NaN: no depth at the pixel or point
     out *= kd
     hue = np.take(hue_rows, pixel)
-    hue += hue_codes(views.hue[view, lo:hi])
+    hue += views.hue_code[view, lo:hi]
     out *= np.take(hue_kernel_table(settings.hue_kappa, settings.hue_missing), hue)
     return np.sum(out.reshape(-1, hi - lo), axis=1, dtype=np.float64).reshape(valid.shape[:-1])
 

@@ -23,11 +23,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, fields
+from functools import cached_property
 
 import numpy as np
 
 from posekit.errors import InputError
-from posekit.features.pape import edge_features
+from posekit.features.pape import edge_features, hue_codes
 from posekit.geometry.render import ModelRenderer
 from posekit.lazy import lazy_module
 from posekit.types import CameraIntrinsics, ObjectModel
@@ -117,6 +118,11 @@ class ViewSet:
 
     def __len__(self) -> int:
         return len(self.cam_from_obj)
+
+    @cached_property
+    def hue_code(self) -> np.ndarray:
+        """(V, P) int16 :func:`~posekit.features.pape.hue_codes` of ``hue``, for the search's kernel lookups."""
+        return hue_codes(self.hue)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Every field as an array (for ``np.savez``)."""
