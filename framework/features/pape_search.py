@@ -9,7 +9,8 @@ is ``distance_m / sc`` away) and the image position ``t`` of the object's centre
 2. **Precision search** (§II-C) around each coarse hypothesis: neighbouring dense views
    (``δv < θ_v``), finer ``α``, ``sc`` and ``t``, scored by eq. 3–4 with every scene edge point
    (the orientation density ``Φ_b`` of the scene, one blurred map per orientation bin) and the
-   depth and hue kernels at the view's points.
+   depth and hue kernels at the view's points. A round's grid is first ranked on a few of the
+   views' points and only its best cells scored on all (``preempt_points``, ``preempt_cells``).
 3. **Confidence rate** (§III, eq. 7–9) from four cue distances between the view and the scene
    under the hypothesis: edge (the view's edges the scene lacks, by a truncated chamfer distance,
    plus the scene's edges inside the silhouette the view lacks), intensity (mean absolute
