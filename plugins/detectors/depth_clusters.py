@@ -239,12 +239,12 @@ class DepthClusterDetector(Detector):
 
     def _background_histogram(self, segments: Segments, frame: Frame) -> np.ndarray | None:
         """(N_BINS,) normalised chromaticity histogram of the pixels in no region (supports, walls, floor;
-        every 2nd pixel), or None without colour or with ``background_color`` off."""
+        every 4th pixel across and down), or None without colour or with ``background_color`` off."""
         p = self.params
         if frame.rgb is None or not (p.use_color and p.background_color):
             return None
-        outside = (segments.labels[::2, ::2] == 0) & (segments.points[::2, ::2, 2] > 0)
-        counts = region_chroma_histogram(frame.rgb[::2, ::2][outside])[0]
+        outside = (segments.labels[::4, ::4] == 0) & (segments.points[::4, ::4, 2] > 0)
+        counts = region_chroma_histogram(frame.rgb[::4, ::4][outside])[0]
         return counts / counts.sum() if counts.sum() > 0 else None
 
     def _detect_region(
