@@ -32,7 +32,7 @@ from posekit.features.pape_search import (
     search_object,
 )
 from posekit.features.pape_views import ViewGrid, ViewSet, render_views
-from posekit.modelcache import TrainedModelCache, default_cache_dir, model_content_hash
+from posekit.modelcache import model_content_hash, persistent_cache
 from posekit.types import Frame, ObjectModel
 
 __all__ = [
@@ -47,7 +47,6 @@ __all__ = [
     "write_view_sets",
 ]
 
-_CACHES: dict[str, TrainedModelCache] = {}
 
 #: Coarse views and few hypotheses: what the contract test runs the PAPE stages with (seconds, not minutes).
 CONTRACT_PARAMS = {"azimuth_step_deg": 45.0, "elevation_step_deg": 45.0, "candidates": 4, "particles_scene": 300}
@@ -193,8 +192,7 @@ def load_view_sets(
     if params.model_path is not None:
         folder = Path(params.model_path)
         return {oid: _read_view_set(view_set_file(folder, oid), m) for oid, m in models.items()}
-    directory = default_cache_dir()
-    cache = _CACHES.setdefault(str(directory), TrainedModelCache("pape", directory=directory))
+    cache = persistent_cache("pape")
     grid = params.grid()
     out = {}
     for oid, model in models.items():

@@ -24,6 +24,7 @@ from posekit.registration.projective import (
     level_point_count,
     projective_icp_batch,
     score_poses,
+    window_scene,
 )
 from posekit.registration.pyramid import (
     ScenePyramid,
@@ -112,6 +113,7 @@ __all__ = [
     "support_around_box",
     "unchanged_hypothesis",
     "window_radius",
+    "window_scene",
     "with_iterations",
     "zbuffer_visibility",
 ]

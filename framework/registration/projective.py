@@ -31,7 +31,14 @@ from posekit.registration.steps import (
 from posekit.registration.visibility import self_occlusion_visibility
 from posekit.types import CameraIntrinsics, Frame, ObjectModel, PoseHypothesis
 
-__all__ = ["ProjectiveIcpSettings", "ProjectiveRefiner", "level_point_count", "projective_icp_batch", "score_poses"]
+__all__ = [
+    "ProjectiveIcpSettings",
+    "ProjectiveRefiner",
+    "level_point_count",
+    "projective_icp_batch",
+    "score_poses",
+    "window_scene",
+]
 
 
 class ProjectiveIcpSettings(BaseModel):
@@ -384,6 +391,31 @@ def projective_icp_batch(
     assert final is not None
     error, ratio, count, vis = fit_metrics(final)
     return IcpBatchResult(poses, error, ratio, batch.iterations, batch.converged, count, vis)
+
+
+def window_scene(
+    frame: Frame,
+    model: ObjectModel,
+    poses: np.ndarray,
+    params: ProjectiveIcpSettings,
+    detection_mask: np.ndarray | None = None,
+) -> ScenePyramid | None:
+    """The scene pyramid on the window covering ``poses`` (B, 4, 4) of ``model``, or None when it is empty.
+
+    ``detection_mask`` (H, W) bool, a detection's, gives the silhouette of the free-space pull
+    (``silhouette_weight``) and, with ``use_detection_mask``, masks the depth.
+    """
+    p = params
+    centre, radius = window_radius(model, p.window_margin_m)
+    win = hypothesis_window(frame.intrinsics, poses, centre, radius, align=2 ** (p.levels - 1))
+    if win is None:
+        return None
+    assert frame.depth is not None
+    return build_scene_pyramid(
+        frame.depth, frame.intrinsics, p.levels, window=win,
+        mask=detection_mask if p.use_detection_mask else None,
+        silhouette=detection_mask if p.silhouette_weight > 0 else None, silhouette_finest=p.silhouette_finest,
+    )  # fmt: skip
 
 
 def score_poses(

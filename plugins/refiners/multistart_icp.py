@@ -26,15 +26,13 @@ from posekit.registration import (
     ProjectiveIcpSettings,
     ProjectiveRefiner,
     ScenePyramid,
-    build_scene_pyramid,
     detection_mask,
     explained_fraction,
-    hypothesis_window,
     level_mask,
     projective_icp_batch,
     score_poses,
     unchanged_hypothesis,
-    window_radius,
+    window_scene,
 )
 from posekit.stages import Models, Refiner, StageParams
 from posekit.types import Frame, ObjectModel, PoseDiagnostics, PoseHypothesis
@@ -368,10 +366,11 @@ class MultiStartICP(Refiner):
     def scene_for(
         self, frame: Frame, model: ObjectModel, hyp: PoseHypothesis, starts: np.ndarray
     ) -> ScenePyramid | None:
-        """The projective base's scene pyramid over the hypothesis and ``starts`` (S, 4, 4): placed at the
-        mask's centroid, the starts can be far from the hypothesis. None when the window is empty."""
+        """The scene pyramid (the projective machinery's window and levels) over the hypothesis and
+        ``starts`` (S, 4, 4): placed at the mask's centroid, the starts can be far from the hypothesis.
+        None when the window is empty. Any base's candidates are scored on it (the explained share)."""
         poses = np.concatenate([np.asarray(hyp.cam_from_obj)[None], starts])
-        return self.base.scene_for(frame, model, poses, hyp)  # type: ignore[attr-defined]
+        return window_scene(frame, model, poses, self.icp_params, detection_mask(hyp, True))
 
     def place_starts(self, frame: Frame, hyp: PoseHypothesis, model: ObjectModel, rotations: np.ndarray) -> np.ndarray:
         """(S, 4, 4) poses of ``rotations`` (S, 3, 3) at the hypothesis's position, or the mask centroid's
@@ -577,7 +576,7 @@ class MultiStartICP(Refiner):
             labels = np.concatenate([[-1], labels])
         explained = None
         if p.relative_explained > 0:
-            scene = self._scoring_scene(frame, model, hyp, poses)
+            scene = self.scene_for(frame, model, hyp, poses)
             explained = None if scene is None else self._explained(scene, model, poses, hyp)
         best, guard = select_start(
             errors, ratios, self.guard, p.relative_inlier_fraction, explained, p.relative_explained
@@ -587,18 +586,6 @@ class MultiStartICP(Refiner):
             e_single=e0 if np.isfinite(e0) else None, start_index=int(labels[best]), n_starts=len(starts),
             explained=None if explained is None else float(explained[best]),
         )  # fmt: skip
-
-    def _scoring_scene(
-        self, frame: Frame, model: ObjectModel, hyp: PoseHypothesis, poses: np.ndarray
-    ) -> ScenePyramid | None:
-        """A scene pyramid over ``poses`` (C, 4, 4) for the explained share of a base that has none (the
-        peers' ICPs): the projective machinery's window and levels, the detection mask as the region."""
-        icp = self.icp_params
-        centre, radius = window_radius(model, icp.window_margin_m)
-        win = hypothesis_window(frame.intrinsics, poses, centre, radius, align=2 ** (icp.levels - 1))
-        if win is None or frame.depth is None:
-            return None
-        return build_scene_pyramid(frame.depth, frame.intrinsics, icp.levels, window=win)
 
 
 def _best(result: IcpBatchResult, guard: float, relative: float, keep: int) -> np.ndarray:

@@ -19,14 +19,12 @@ from posekit.registration import (
     ModelSampleCache,
     ProjectiveIcpSettings,
     ScenePyramid,
-    build_scene_pyramid,
     detection_mask,
     diagnostics_from,
     group_hypotheses,
-    hypothesis_window,
     projective_icp_batch,
     unchanged_hypothesis,
-    window_radius,
+    window_scene,
 )
 from posekit.registration.visibility import prepare_occlusion_scene
 from posekit.stages import Models, Refiner, StageParams
@@ -77,18 +75,8 @@ class ProjectiveICP(Refiner):
         ``hypothesis``'s detection mask, when it has one, gives the silhouette of the free-space
         pull (``silhouette_weight``) and, with ``use_detection_mask``, masks the depth.
         """
-        p = self.params
-        centre, radius = window_radius(model, p.window_margin_m)
-        win = hypothesis_window(frame.intrinsics, poses, centre, radius, align=2 ** (p.levels - 1))
-        if win is None:
-            return None
-        assert frame.depth is not None
         det_mask = None if hypothesis is None else detection_mask(hypothesis, True)
-        return build_scene_pyramid(
-            frame.depth, frame.intrinsics, p.levels, window=win,
-            mask=det_mask if p.use_detection_mask else None,
-            silhouette=det_mask if p.silhouette_weight > 0 else None, silhouette_finest=p.silhouette_finest,
-        )  # fmt: skip
+        return window_scene(frame, model, poses, self.params, det_mask)
 
     def refine(self, *, frame: Frame, hypotheses: list[PoseHypothesis], models: Models) -> list[PoseHypothesis]:
         p = self.params

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from posekit import modelcache
 from posekit.datasets.objects import get_object
 from posekit.datasets.synth.synthesizer import Synthesizer
 from posekit.errors import ConfigError, InputError
@@ -260,12 +261,12 @@ def test_views_are_cached_by_mesh_content(monkeypatch) -> None:
         return real(model, grid, **kw)
 
     monkeypatch.setattr(pape_model, "render_views", counting)
-    pape_model._CACHES.clear()
+    monkeypatch.setattr(modelcache, "_PERSISTENT", {})
     params = PapeDetector.Params(azimuth_step_deg=45.0, elevation_step_deg=45.0)
     pape_model.load_view_sets({1: get_object("board_long", 1)}, params)
     pape_model.load_view_sets({3: get_object("board_long", 3)}, params)  # another load, same mesh
     assert calls == ["board_long"]
-    pape_model._CACHES.clear()  # memory gone: the disk entry is read back
+    monkeypatch.setattr(modelcache, "_PERSISTENT", {})  # memory gone: the disk entry is read back
     pape_model.load_view_sets({1: get_object("board_long", 1)}, params)
     assert calls == ["board_long"]
     pape_model.load_view_sets({1: get_object("board_wide", 1)}, params)
