@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Rim", "rim_of_box", "rim_of_mesh"]
+__all__ = ["Rim", "band_reach_m", "rim_of_box", "rim_of_mesh"]
 
 
 @dataclass(frozen=True)
@@ -44,3 +44,27 @@ def rim_of_mesh(vertices: np.ndarray, band_m: float = 0.002) -> Rim:
     mid = 0.5 * (ring[:, :2].min(axis=0) + ring[:, :2].max(axis=0))
     radius = float(np.linalg.norm(ring[:, :2] - mid, axis=1).mean())
     return Rim(np.array([mid[0], mid[1], top]), radius, float(top - vertices[:, 2].min()))
+
+
+def band_reach_m(vertices: np.ndarray, faces: np.ndarray, axis_xy: np.ndarray, z_lo: float, z_hi: float) -> float:
+    """How far from the vertical axis through ``axis_xy`` (2,) the mesh's surface enters the slab z_lo ≤ z ≤ z_hi, m.
+
+    ``vertices`` (N, 3) and ``faces`` (M, 3), object frame, +z up; 0 when no triangle meets the slab. Exact
+    for the triangles: the distance from the axis is convex, so over a triangle's part inside the slab it
+    peaks at a vertex inside the slab or where an edge crosses one of the slab's planes. A plate's edge
+    pinch reads it to keep the lower finger, a slab above the support, out from under the lip.
+    """
+    v = np.asarray(vertices, dtype=float) - [axis_xy[0], axis_xy[1], 0.0]
+    z = v[:, 2]
+    reach = [np.hypot(v[:, 0], v[:, 1])[(z >= z_lo) & (z <= z_hi)]]
+    edges = np.asarray(faces)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    a, b = v[edges[:, 0]], v[edges[:, 1]]
+    dz = b[:, 2] - a[:, 2]
+    for plane in (z_lo, z_hi):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (plane - a[:, 2]) / dz
+        cross = (dz != 0) & (t >= 0) & (t <= 1)
+        p = a[cross] + t[cross, None] * (b[cross] - a[cross])
+        reach.append(np.hypot(p[:, 0], p[:, 1]))
+    every = np.concatenate(reach)
+    return float(every.max()) if every.size else 0.0

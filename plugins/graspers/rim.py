@@ -26,11 +26,11 @@ import numpy as np
 from pydantic import Field
 
 from posekit.geometry.frames import gravity_in_camera, robot_in_camera
-from posekit.geometry.rim import Rim, rim_of_box
+from posekit.geometry.rim import Rim, band_reach_m, rim_of_box
 from posekit.stages import Grasper, Models, ReachSettings, StageParams
-from posekit.types import Frame, Grasp, PoseHypothesis
+from posekit.types import Frame, Grasp, ObjectModel, PoseHypothesis
 
-__all__ = ["RimGrasper", "edge_candidates", "rim_candidates"]
+__all__ = ["RimGrasper", "edge_candidates", "edge_reach", "rim_candidates"]
 
 
 def rim_candidates(rim: Rim, angles_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -43,18 +43,37 @@ def rim_candidates(rim: Rim, angles_rad: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def edge_candidates(
-    rim: Rim, angles_rad: np.ndarray, *, outside_m: float, opening_m: float, finger_m: float, clearance_m: float
-) -> tuple[np.ndarray, np.ndarray]:
+    rim: Rim, angles_rad: np.ndarray, *, tip_radius_m: float, finger_depth_m: float, opening_m: float,
+    finger_m: float, clearance_m: float,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """An edge pinch of a low rim (a plate): TCPs (K, 3) and inward approach directions (K, 3), object frame.
 
     The gripper comes in horizontally towards the centre, its fingers closing vertically on the
     rim's lip: the lower finger under the lip, ``clearance_m`` above the support (the object's
-    bottom), the TCP ``outside_m`` beyond the rim's middle.
+    bottom), the finger tips ``tip_radius_m`` from the rim's axis (the TCP half a finger farther out).
     """
     radial = np.stack([np.cos(angles_rad), np.sin(angles_rad), np.zeros_like(angles_rad)], axis=1)
-    tcp = rim.centre + (rim.radius_m + outside_m) * radial
+    tcp = rim.centre + (tip_radius_m + 0.5 * finger_depth_m) * radial
     tcp[:, 2] = rim.centre[2] - rim.height_m + clearance_m + finger_m + 0.5 * opening_m
     return tcp, -radial
+
+
+def edge_reach(rim: Rim, model: ObjectModel | None, p: Any) -> tuple[float, float]:
+    """Where an edge pinch's finger tips go and where the lip ends, both as radii from the rim's axis, m.
+
+    With a mesh, the tips stop where the surface comes within ``lip_clearance_m`` of the lower finger's
+    top (a plate's underside rises towards its edge), and the lip ends at the surface's reach between
+    the fingers. Without one (a model-free estimate), the tips go ``edge_insertion_m`` inside
+    the rim and the lip ends at the rim.
+    """
+    tip = rim.radius_m - p.edge_insertion_m
+    if model is None or len(model.faces) == 0:
+        return tip, rim.radius_m
+    lower = rim.centre[2] - rim.height_m + p.support_margin_m
+    upper = lower + p.finger_thickness_m
+    under = band_reach_m(model.vertices, model.faces, rim.centre[:2], lower, upper + p.lip_clearance_m)
+    lip = band_reach_m(model.vertices, model.faces, rim.centre[:2], upper, upper + p.edge_opening_m)
+    return max(tip, under), lip
 
 
 class RimGrasper(Grasper):
@@ -68,10 +87,23 @@ class RimGrasper(Grasper):
             0.04, ge=0, description="rims lower than this get the edge pinch (a plate): the finger depth, m"
         )
         edge_opening_m: float = Field(0.02, gt=0, description="edge pinch: finger opening across the lip, m")
-        edge_outside_m: float = Field(0.014, description="edge pinch: the TCP this far outside the rim's middle, m")
+        edge_insertion_m: float = Field(
+            0.006, ge=0, description="edge pinch: the finger tips at most this far inside the rim's middle, m"
+        )
+        finger_depth_m: float = Field(
+            0.04, gt=0, description="the fingers' length along the approach, m (TCP at the middle)"
+        )
+        lip_clearance_m: float = Field(
+            0.002, ge=0, description="edge pinch: the least height of the lip's underside over the lower finger, m"
+        )
+        min_bite_m: float = Field(
+            0.002, ge=0, description="edge pinch: the least lip between the fingers, m (less: no edge pinch)"
+        )
         finger_thickness_m: float = Field(0.01, gt=0, description="edge pinch: the lower finger's thickness, m")
         support_margin_m: float = Field(
-            0.003, ge=0, description="edge pinch: lower finger clearance above the table, m"
+            0.001,
+            ge=0,
+            description="edge pinch: the lower finger this far over the table, m (it slides in under the lip)",
         )
         handle_clearance_deg: float = Field(
             45.0, ge=0, le=90, description="cups: no candidate within this of the handle axis (the frame's ±x), deg"
@@ -96,7 +128,7 @@ class RimGrasper(Grasper):
         for pose in poses:
             shape = self._shape(pose, models)
             if shape is not None:
-                out.extend(self._plan_one(frame, pose, *shape, gravity, robot))
+                out.extend(self._plan_one(frame, pose, models.get(pose.obj_id), *shape, gravity, robot))
         return out
 
     @staticmethod
@@ -113,7 +145,8 @@ class RimGrasper(Grasper):
         return rim_of_box(np.asarray(extra["size_m"], dtype=float), np.zeros(3)), str(extra.get("category", ""))
 
     def _plan_one(
-        self, frame: Frame, pose: PoseHypothesis, rim: Rim, category: str, gravity: np.ndarray, robot: np.ndarray
+        self, frame: Frame, pose: PoseHypothesis, model: ObjectModel | None, rim: Rim, category: str,
+        gravity: np.ndarray, robot: np.ndarray,
     ) -> list[Grasp]:  # fmt: skip
         p = self.params
         R, t = pose.cam_from_obj[:3, :3], pose.cam_from_obj[:3, 3]
@@ -128,18 +161,21 @@ class RimGrasper(Grasper):
         if "cup" in category or category.startswith("mug"):
             off_axis = np.degrees(np.abs(np.arctan2(np.sin(angles), np.abs(np.cos(angles)))))  # 0 on ±x
             angles = angles[off_axis >= p.handle_clearance_deg - 1e-9]
-        kind = "parallel"
+        kind, edge = "parallel", False
         if rim.height_m < p.edge_below_m and p.plate_grasp == "suction":  # down the plate's normal onto its well
             tcp_obj = (rim.centre - [0.0, 0.0, 0.5 * rim.height_m])[None]  # the box's centre: about the well
             approaches, closing = approach[None], R[:, 0][None]
             width, kind = 0.0, "suction"
         elif rim.height_m < p.edge_below_m:  # a plate: come in horizontally under the lip, close vertically
+            tip, lip = edge_reach(rim, model, p)
+            if lip - tip < p.min_bite_m:
+                return []  # the lower finger cannot get under the lip
             tcp_obj, approach_obj = edge_candidates(
-                rim, angles, outside_m=p.edge_outside_m, opening_m=p.edge_opening_m,
+                rim, angles, tip_radius_m=tip, finger_depth_m=p.finger_depth_m, opening_m=p.edge_opening_m,
                 finger_m=p.finger_thickness_m, clearance_m=p.support_margin_m,
             )  # fmt: skip
             approaches, closing = approach_obj @ R.T, np.tile(R[:, 2], (len(angles), 1))
-            width = p.edge_opening_m
+            width, edge = p.edge_opening_m, True
         else:  # a bowl or cup: down the rim normal, fingers either side of the wall, closing radially
             tcp_obj, radial_obj = rim_candidates(rim, angles)
             approaches, closing = np.tile(approach, (len(angles), 1)), radial_obj @ R.T
@@ -150,7 +186,10 @@ class RimGrasper(Grasper):
             max(np.linalg.norm(tcp[k] - robot), np.linalg.norm(pre[k] - robot)) <= p.reach_radius_m))[0]
             for k in range(len(tcp))])  # fmt: skip
         near = -np.linalg.norm(tcp - robot, axis=1)
-        score = pose.score * reach * 0.5 * (1.0 + approaches @ gravity)
+        if edge:  # the most level approach: where a tilt error of the estimate moves the lip least
+            score = pose.score * reach * (1.0 - np.abs(approaches @ gravity))
+        else:
+            score = pose.score * reach * 0.5 * (1.0 + approaches @ gravity)
         order = [k for k in np.lexsort((-near, -score)) if reach[k] > 0]
         inverse = np.linalg.inv(pose.cam_from_obj)
         grasps = []

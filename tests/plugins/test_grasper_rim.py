@@ -22,7 +22,9 @@ def _upright(z_m: float = 0.6, tilt_deg: float = 0.0) -> np.ndarray:
     return make_transform(from_euler_xyz_deg([180.0 + tilt_deg, 0.0, 20.0]), [0.03, -0.02, z_m])
 
 
-@pytest.mark.parametrize("name", ["bowl_medium", "bowl_small", "cup_mug", "cup_yunomi", "plate_medium"])
+@pytest.mark.parametrize(
+    "name", ["bowl_medium", "bowl_small", "cup_mug", "cup_yunomi", "plate_small", "plate_medium", "plate_large"]
+)
 def test_every_rim_grasp_of_an_exact_pose_works_on_the_real_object(name: str) -> None:
     model = get_object(name, 1)
     pose = PoseHypothesis(obj_id=1, cam_from_obj=_upright())
@@ -74,7 +76,7 @@ def test_plates_get_an_edge_pinch_under_the_lip() -> None:
         radial = local[:2, 3] / np.linalg.norm(local[:2, 3])
         assert local[:2, 2] @ radial == pytest.approx(-1.0)  # towards the centre
         bottom = plate.bbox_min[2]
-        assert local[2, 3] == pytest.approx(bottom + 0.003 + 0.01 + 0.01, abs=1e-9)  # lower finger 3 mm up
+        assert local[2, 3] == pytest.approx(bottom + 0.001 + 0.01 + 0.01, abs=1e-9)  # lower finger 1 mm up
         assert g.width == pytest.approx(0.02)
 
 
@@ -150,3 +152,33 @@ def test_plates_can_take_a_suction_cup_on_the_well_instead(name: str) -> None:
     assert outcome.success, outcome.reason
     bowl = get_object("bowl_medium", 1)  # not a plate: the rim pinch as before
     assert all(h.kind == "parallel" for h in grasper.plan(frame=default_scene().frame, poses=[pose], models={1: bowl}))
+
+
+def test_the_edge_pinch_keeps_the_lower_finger_out_from_under_the_lip() -> None:
+    from posekit.geometry.rim import Rim, band_reach_m
+
+    plate = get_object("plate_small", 1)  # underside from (0.049, 0.004) up to (0.076, 0.014) m, edge 0.080 m
+    rim = Rim.from_dict(plate.annotations["rim"])
+    bottom = rim.centre[2] - rim.height_m
+    # the underside is a straight cone in the profile: it reaches 0.013 m over the bottom at r = 0.0733 m
+    reach = band_reach_m(plate.vertices, plate.faces, rim.centre[:2], bottom + 0.001, bottom + 0.013)
+    assert reach == pytest.approx(0.049 + (0.013 - 0.004) * 0.027 / 0.010, abs=2e-4)
+    assert band_reach_m(plate.vertices, plate.faces, rim.centre[:2], bottom + 0.02, bottom + 0.03) == 0.0
+    grasper = RimGrasper({"gravity_cam": DOWN, "robot_cam": (0.0, 0.0, 0.0), "rim_points": 8})
+    (g, *_) = grasper.plan(frame=default_scene().frame, poses=[PoseHypothesis(obj_id=1, cam_from_obj=_upright())],
+                           models={1: plate})  # fmt: skip
+    tip = np.hypot(*(g.obj_from_gripper[:2, 3] - rim.centre[:2])) - 0.02  # half the 40 mm finger inside the TCP
+    assert tip == pytest.approx(reach, abs=1e-9)
+    deep = RimGrasper({"gravity_cam": DOWN, "robot_cam": (0.0, 0.0, 0.0), "support_margin_m": 0.006})
+    assert deep.plan(frame=default_scene().frame, poses=[PoseHypothesis(obj_id=1, cam_from_obj=_upright())],
+                     models={1: plate}) == []  # fmt: skip  # no room under the lip: no edge pinch
+
+
+def test_a_tilted_plate_estimate_is_pinched_where_the_tilt_moves_the_lip_least() -> None:
+    plate = get_object("plate_medium", 1)
+    tilted = PoseHypothesis(obj_id=1, cam_from_obj=_upright(tilt_deg=3.0))  # tipped about the camera's x
+    grasper = RimGrasper({"gravity_cam": DOWN, "robot_cam": (0.0, 0.0, 0.0)})
+    grasps = grasper.plan(frame=default_scene().frame, poses=[tilted], models={1: plate})
+    levels = [abs(g.approach @ np.array(DOWN)) for g in grasps]
+    assert levels[0] == pytest.approx(min(levels), abs=1e-12) and levels[0] < 1e-9  # on the tilt's axis
+    assert max(levels) == pytest.approx(np.sin(np.radians(3.0)), abs=1e-6)
