@@ -11,6 +11,7 @@ call the observer hooks of this process for it, so progress bars and timers work
 
 from __future__ import annotations
 
+import os
 import pickle
 import queue
 import threading
@@ -162,7 +163,11 @@ class RayExecutor:
         self.cluster = "reusing this process's Ray connection"
         if not ray.is_initialized():
             started = time.monotonic()
-            kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": max(1, int(workers))}
+            address = address or os.environ.get("RAY_ADDRESS") or None
+            # without an address, a new local Ray even when one runs here: ray.init() would join it and refuse num_cpus
+            kwargs: dict[str, Any] = (
+                {"address": address} if address else {"address": "local", "num_cpus": max(1, int(workers))}
+            )
             ray.init(ignore_reinit_error=True, include_dashboard=False, log_to_driver=False, **kwargs)
             took = time.monotonic() - started
             self.cluster = (
