@@ -50,6 +50,13 @@ def sources(before: Path | None) -> dict[str, dict[str, str]]:
     return envs if before is None else {"before": source_env(before, bytecode=True), **envs}
 
 
+def pipeline_of(pipeline: str, source: str, before: Path | None) -> Path:
+    """``pipelines/<pipeline>.yaml`` of the measured source (``"before"``: the ``--source`` checkout), whose
+    params are the ones that source's code knows."""
+    root = before if source == "before" and before is not None else ROOT
+    return root / "pipelines" / f"{pipeline}.yaml"
+
+
 def add_comparison_args(parser: argparse.ArgumentParser) -> None:
     """``--source OLD_CHECKOUT`` (measured in the same rounds) and ``--out FILE`` (the table as Markdown)."""
     parser.add_argument("--source", type=Path, default=None, help="another checkout, measured in the same rounds")

@@ -19,7 +19,7 @@ import tempfile
 import textwrap
 from pathlib import Path
 
-from _compare import ROOT, WORKER_SETUP, add_comparison_args, emit, run_child
+from _compare import WORKER_SETUP, add_comparison_args, emit, pipeline_of, run_child
 from _compare import sources as measured_sources
 
 GOAL_MS = 5.0
@@ -61,11 +61,11 @@ def main() -> None:
 
     tmp = Path(tempfile.mkdtemp(prefix="posekit-bench-analytic-"))
     root = generate("brake-plates", tmp / "brake-plates", scenes=1, frames=args.frames, seed=3, objects=1)
-    pipeline = str(ROOT / "pipelines" / "paper002_analytic.yaml")
     sources = measured_sources(args.source)
     runs: dict[str, list[dict]] = {s: [] for s in sources}
     for _ in range(args.rounds):
         for name, env in sources.items():
+            pipeline = str(pipeline_of("paper002_analytic", name, args.source))
             runs[name].append(run_child(CHILD, [str(root), pipeline], env, "the analytic pipeline"))
     lines = [
         f"paper002_analytic, brake-plates 1280×720, {args.frames} frames × 10 passes × {args.rounds} rounds",

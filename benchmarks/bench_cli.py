@@ -31,15 +31,16 @@ ROOT = Path(__file__).resolve().parents[1]
 GOALS_S = {"--help": 0.3, "plugins": 0.8, "validate": 0.8}
 
 
-def commands(python: str) -> dict[str, list[str]]:
-    """Label -> argv; the posekit commands run through ``-m posekit.cli`` so that PYTHONPATH picks the source."""
+def commands(python: str, root: Path = ROOT) -> dict[str, list[str]]:
+    """Label -> argv; the posekit commands run through ``-m posekit.cli`` so that PYTHONPATH picks the source,
+    and ``validate`` reads that source's own pipeline file (its params are the ones that code knows)."""
     cli = [python, "-m", "posekit.cli"]
     return {
         "python -c pass": [python, "-c", "pass"],
         "import numpy, pydantic": [python, "-c", "import numpy, pydantic"],
         "--help": [*cli, "--help"],
         "plugins": [*cli, "plugins"],
-        "validate": [*cli, "validate", str(ROOT / "pipelines" / "paper000_fibonacci_icp.yaml")],
+        "validate": [*cli, "validate", str(root / "pipelines" / "paper000_fibonacci_icp.yaml")],
     }
 
 
@@ -81,14 +82,14 @@ def main() -> None:
     sources = {"this checkout": source_env(None, bytecode=not args.no_bytecode)}
     if args.source is not None:
         sources = {f"before: {args.source}": source_env(args.source, not args.no_bytecode), **sources}
-    cmds = commands(sys.executable)
-    for env in sources.values():  # warm the .pyc files and the page cache
-        for argv in cmds.values():
+    cmds = {src: commands(sys.executable, ROOT if src == "this checkout" else args.source) for src in sources}
+    for src, env in sources.items():  # warm the .pyc files and the page cache
+        for argv in cmds[src].values():
             cpu_seconds(argv, env)
-    samples = {src: {label: [] for label in cmds} for src in sources}
+    samples = {src: {label: [] for label in cmds[src]} for src in sources}
     for _ in range(args.repeats):
         for src, env in sources.items():
-            for label, argv in cmds.items():
+            for label, argv in cmds[src].items():
                 samples[src][label].append(cpu_seconds(argv, env))
 
     lines = [

@@ -27,7 +27,7 @@ import tempfile
 import textwrap
 from pathlib import Path
 
-from _compare import ROOT, add_comparison_args, emit, run_child
+from _compare import add_comparison_args, emit, pipeline_of, run_child
 from _compare import sources as measured_sources
 
 CHILD = textwrap.dedent(
@@ -83,7 +83,6 @@ def main() -> None:
 
     tmp = Path(tempfile.mkdtemp(prefix="posekit-bench-workers-"))
     root = generate("retail-fallen", tmp / "retailfallen", scenes=args.scenes, frames=args.frames, seed=0)
-    pipeline = ROOT / "pipelines" / f"{args.pipeline}.yaml"
     sources = measured_sources(args.source)
     first_ratio: dict[str, list[float]] = {s: [] for s in sources}
     scaling: dict[str, list[float]] = {s: [] for s in sources}
@@ -91,6 +90,7 @@ def main() -> None:
     walls: dict[str, dict[int, list[float]]] = {s: {1: [], 2: []} for s in sources}
     for rep in range(args.repeats):
         for name, env in sources.items():
+            pipeline = pipeline_of(args.pipeline, name, args.source)
             one = run_once(env, root, pipeline, tmp / f"{name}-{rep}-1".replace(" ", "_"), 1)
             two = run_once(env, root, pipeline, tmp / f"{name}-{rep}-2".replace(" ", "_"), 2)
             first_ratio[name].append(one["frame_s"][0] / statistics.median(one["frame_s"][1:]))
