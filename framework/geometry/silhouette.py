@@ -107,7 +107,7 @@ def base_circle(
     """
     if len(front_ab) < 6:
         return None
-    idx = np.stack([rng.choice(len(front_ab), 3, replace=False) for _ in range(trials)])  # (T, 3)
+    idx = np.argsort(rng.random((trials, len(front_ab))), axis=1)[:, :3]  # (T, 3) distinct points per trial
     p = front_ab[idx]  # (T, 3, 2)
     A = np.concatenate([2 * p, np.ones((trials, 3, 1))], axis=2)
     b = (p**2).sum(axis=2)

@@ -15,7 +15,9 @@ its well instead, for a gripper with one). A lying bowl or cup is pinched across
 top of its rim, the gripper coming in along the axis into the opening. Cups keep
 ``handle_clearance_deg`` away from their handle (the frame's ±x).
 Candidates outside the reach sphere, or refused by the ``posekit_grasp_reachability`` hook, are
-dropped; the rest are ranked by approach verticality, then by nearness to the robot.
+dropped; the rest are ranked by approach verticality (an edge pinch by how level it is: there a tilted
+estimate moves the lip least), then by nearness to the robot. An edge pinch on a mesh stops its finger
+tips where the underside comes within ``lip_clearance_m`` of the lower finger (:func:`edge_reach`).
 """
 
 from __future__ import annotations
