@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from posekit.geometry.normals import normals_from_point_map
-from posekit.geometry.planes import PlaneSupport, depth_edges, find_support_planes, support_tests
+from posekit.geometry.planes import PlaneSupport, depth_edges, find_support_planes, on_support, support_tests
 from posekit.lazy import lazy_module
 
 cv2 = lazy_module("cv2")
@@ -34,6 +34,7 @@ __all__ = [
     "concave_creases",
     "crease_edges",
     "curved_support_pixels",
+    "depthless_regions",
     "far_side_edges",
     "merge_interiors",
     "segment_settings",
@@ -596,3 +597,52 @@ def concave_creases(
     cells = marks.repeat(stride_px, axis=0).repeat(stride_px, axis=1)  # sample i covers rows i·s .. i·s + s − 1
     full[: min(h, cells.shape[0]), : min(w, cells.shape[1])] = cells[:h, :w]
     return full & valid
+
+
+@dataclass(frozen=True)
+class DepthlessRegion:
+    """A region without depth lying on a support: its mask (H, W), box (4,) px, the share of its ring on
+    the support (``support_share``), and its size across, m (from the ring's depth)."""
+
+    mask: np.ndarray
+    box_xyxy: np.ndarray
+    support_share: float
+    extent_m: float
+
+
+def depthless_regions(
+    valid: np.ndarray, points: np.ndarray, supports: list[PlaneSupport], fx: float, *, min_area_px: int,
+    extent_m: tuple[float, float], min_on_support: float, distance_m: float, ring_px: int = 4,
+) -> list[DepthlessRegion]:  # fmt: skip
+    """The holes of the depth image that a support surrounds: objects the sensor does not see (black ware).
+
+    ``valid`` (H, W) bool marks the pixels with depth, ``points`` (H, W, 3) their camera-frame points.
+    A hole (an 8-connected region without depth) is kept when it keeps off the image border, covers at
+    least ``min_area_px``, at least ``min_on_support`` of the valid pixels in a ``ring_px`` ring round it
+    lie on one of ``supports`` (within ``distance_m`` of its plane, inside its rectangle), and its size
+    across, at the ring's median depth, lies within ``extent_m``. The loop runs over the few holes that
+    pass the area test, each inside its box.
+    """
+    if not supports:
+        return []
+    h, w = valid.shape
+    _, labels, stats, _ = cv2.connectedComponentsWithStats((~valid).astype(np.uint8), connectivity=8)
+    out = []
+    for k in np.flatnonzero(stats[:, 4] >= min_area_px):
+        x, y, bw, bh = (int(v) for v in stats[k, :4])
+        if k == 0 or x == 0 or y == 0 or x + bw >= w or y + bh >= h:
+            continue  # label 0 is the valid depth; a hole on the image border is not enclosed
+        x0, y0, x1, y1 = max(x - ring_px, 0), max(y - ring_px, 0), min(x + bw + ring_px, w), min(y + bh + ring_px, h)
+        hole = labels[y0:y1, x0:x1] == k
+        ring = ndimage.binary_dilation(hole, iterations=ring_px) & ~hole & valid[y0:y1, x0:x1]
+        pts = points[y0:y1, x0:x1][ring]
+        if len(pts) < 8:
+            continue
+        share = max(float(on_support(pts, sp, distance_m=distance_m, margin_m=0.0).mean()) for sp in supports)
+        across = float(np.median(pts[:, 2])) * max(bw, bh) / fx
+        if share < min_on_support or not extent_m[0] <= across <= extent_m[1]:
+            continue
+        mask = np.zeros((h, w), dtype=bool)
+        mask[y0:y1, x0:x1] = hole
+        out.append(DepthlessRegion(mask, np.array([x, y, x + bw, y + bh], dtype=float), share, across))
+    return out

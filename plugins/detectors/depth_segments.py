@@ -4,8 +4,10 @@ The default mask source of paper 003's pipeline (the paper uses YOLO-World or Gr
 and SAM masks, §3.1), so that it runs with nothing downloaded. RANSAC support planes larger than
 any object (a table) are removed, the rest is cut at depth discontinuities and at concave
 creases (a cup standing on a plate) into regions (:mod:`posekit.geometry.segments`). A region
-is kept when its size fits an object. Detections carry no ``obj_id`` (label ``"object"``): a
-downstream estimator such as ``estimators.grid_transformer`` names the category.
+is kept when its size fits an object. With ``depthless``, the holes without depth that a support
+surrounds are proposed too (``extra["depthless"]``): black ware under a LiDAR returns no depth,
+and ``estimators.grid_transformer`` poses such a mask from its silhouette. Detections carry no
+``obj_id`` (label ``"object"``): a downstream estimator names the category.
 """
 
 from __future__ import annotations
@@ -16,7 +18,13 @@ import numpy as np
 from pydantic import Field
 
 from posekit.geometry.camera import depth_to_point_map
-from posekit.geometry.segments import crease_edges, merge_interiors, segment_settings, support_free_segments
+from posekit.geometry.segments import (
+    crease_edges,
+    depthless_regions,
+    merge_interiors,
+    segment_settings,
+    support_free_segments,
+)
 from posekit.stages import Detector, Models, StageParams
 from posekit.types import Detection, Frame
 
@@ -69,6 +77,12 @@ class DepthSegmentDetector(Detector):
         fill_holes: bool = Field(
             True, description="add what a region encloses (a plate's centre, flush with the table)"
         )
+        depthless: bool = Field(
+            True, description="also propose the holes without depth that a support surrounds (black ware)"
+        )
+        depthless_on_support: float = Field(
+            0.6, ge=0, le=1, description="least share of a hole's ring on a support for it to be proposed"
+        )
 
     requires = frozenset({"depth"})
 
@@ -98,8 +112,26 @@ class DepthSegmentDetector(Detector):
                     extra={"extent_m": round(extent, 4), "area_px": int(segments.stats[label, 4])},
                 )
             )
+        if p.depthless:
+            out.extend(self._depthless(frame, points, segments.supports))
         out.sort(key=lambda d: -d.score)
         return out
+
+    def _depthless(self, frame: Frame, points: np.ndarray, supports: list) -> list[Detection]:
+        """Holes without depth on a support, scored half their ring's support share (below any region with depth)."""
+        p = self.params
+        assert frame.depth is not None
+        scale = frame.depth.shape[0] * frame.depth.shape[1] / (640 * 480)
+        found = depthless_regions(
+            frame.depth > 0, points, supports, frame.intrinsics.fx, min_area_px=max(1, round(p.min_area_px * scale)),
+            extent_m=(p.min_extent_m, p.max_extent_m), min_on_support=p.depthless_on_support,
+            distance_m=p.plane_distance_m,
+        )  # fmt: skip
+        return [
+            Detection(obj_id=None, label="object", score=0.5 * r.support_share, bbox_xyxy=r.box_xyxy, mask=r.mask,
+                      extra={"extent_m": round(r.extent_m, 4), "area_px": int(r.mask.sum()), "depthless": True})
+            for r in found
+        ]  # fmt: skip
 
     @staticmethod
     def contract_scene() -> Any:

@@ -87,3 +87,28 @@ def test_no_valid_depth_is_a_clear_error_and_far_depth_gives_no_segments() -> No
     with pytest.raises(InputError, match="depth: no valid pixel"):
         DepthSegmentDetector().detect(frame=empty, models={})
     assert DepthSegmentDetector({"max_depth_m": 0.3}).detect(frame=frame, models={}) == []
+
+
+def test_black_ware_without_depth_is_proposed_from_its_hole_in_the_table() -> None:
+    frame, instance = tableware_scene(0.0)
+    bowl = instance == 2  # its pixels lose their depth, as black ware's do under a LiDAR
+    depthless = Frame(rgb=frame.rgb, depth=np.where(bowl, 0.0, frame.depth).astype(np.float32), intrinsics=INTR)
+    dets = DepthSegmentDetector().detect(frame=depthless, models={})
+    holes = [d for d in dets if d.extra.get("depthless")]
+    assert len(holes) == 1
+    (hole,) = holes
+    assert (hole.mask & bowl).sum() / (hole.mask | bowl).sum() > 0.95
+    assert hole.score < min(d.score for d in dets if not d.extra.get("depthless"))  # after the regions with depth
+    assert 0.12 < hole.extra["extent_m"] < 0.2  # the 15 cm bowl, sized from the table's depth round it
+    off = DepthSegmentDetector({"depthless": False}).detect(frame=depthless, models={})
+    assert not any(d.extra.get("depthless") for d in off) and len(off) == len(dets) - 1
+    # a hole on the image border is not enclosed, and a hole inside an object (no support round it) is no object
+    ys, xs = np.nonzero(bowl)
+    cy, cx = int(np.median(ys)), int(np.median(xs))
+    holes_elsewhere = np.zeros_like(bowl)
+    holes_elsewhere[cy - 5 : cy + 5, cx - 15 : cx + 15] = True  # in the bowl's wall
+    holes_elsewhere[200:260, :30] = True  # on the table, against the image's left edge
+    assert (holes_elsewhere[cy - 5 : cy + 5, cx - 15 : cx + 15] & bowl[cy - 5 : cy + 5, cx - 15 : cx + 15]).all()
+    patched = Frame(rgb=frame.rgb, depth=np.where(holes_elsewhere, 0.0, frame.depth).astype(np.float32),
+                    intrinsics=INTR)  # fmt: skip
+    assert not any(d.extra.get("depthless") for d in DepthSegmentDetector().detect(frame=patched, models={}))
