@@ -129,13 +129,14 @@ def tune_worker_process() -> None:
 
 
 def _child_main(
-    conn: Connection,
-    config: dict[str, Any],
-    models: Models,
-    registry_factory: RegistryFactory,
-    memory_bytes: int | None = None,
-    frame_source: FrameSource | None = None,
+    conn: Connection, config: dict[str, Any], registry_factory: RegistryFactory, memory_bytes: int | None = None
 ) -> None:
+    # the models and the frame source (a dataset) come over the pipe, not in the spawn arguments: the
+    # parent writes those before it can see a child die, and a large write to a child that died while
+    # starting (a script re-imported without its main guard) would block for ever
+    models: Models
+    frame_source: FrameSource | None
+    models, frame_source = conn.recv()
     registry = registry_factory()
     pipe = load_pipeline(config, registry=registry)
     pipe.warm_up(models)  # libraries and per-model caches: not the first frame's time
@@ -232,15 +233,27 @@ class IsolatedPipeline:
         parent, child = self._ctx.Pipe()
         proc = self._ctx.Process(
             target=_child_main,
-            args=(child, self.config, self.models, self.registry_factory, self.memory_bytes, self.frame_source),
+            args=(child, self.config, self.registry_factory, self.memory_bytes),
             daemon=True,
             name=f"posekit-{self.name}",
         )
         proc.start()
         child.close()
-        if not parent.poll(self.startup_timeout_s):
-            proc.kill()
-            raise RuntimeError(f"worker for pipeline {self.name!r} did not start in {self.startup_timeout_s} s")
+        try:
+            parent.send((self.models, self.frame_source))
+        except (BrokenPipeError, ConnectionError):
+            proc.join(5)
+            raise RuntimeError(
+                f"worker for pipeline {self.name!r} did not start: {death_message(proc.exitcode)}"
+            ) from None
+        deadline = time.monotonic() + self.startup_timeout_s
+        while not parent.poll(0.2):  # a child that dies while spawning leaves its pipe end open here
+            if not proc.is_alive():
+                proc.join(1)
+                raise RuntimeError(f"worker for pipeline {self.name!r} did not start: {death_message(proc.exitcode)}")
+            if time.monotonic() > deadline:
+                proc.kill()
+                raise RuntimeError(f"worker for pipeline {self.name!r} did not start in {self.startup_timeout_s} s")
         try:
             kind, _ = parent.recv()
         except EOFError:

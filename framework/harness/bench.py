@@ -341,6 +341,22 @@ def _evaluate_and_report(
     return bench
 
 
+def _refuse_in_a_starting_child() -> None:
+    """A clear error for a bench started by a worker process that is re-importing its parent's script.
+
+    Worker processes are spawned, and a spawned child runs the top level of the parent's script again
+    while the parent waits to hand it the pipeline: a script that calls :func:`run_bench` at its top
+    level would start a second bench there, and the parent would wait for ever.
+    """
+    import multiprocessing
+
+    if getattr(multiprocessing.current_process(), "_inheriting", False):  # set while a spawned child re-imports
+        raise RuntimeError(
+            "posekit.harness.run_bench was called while a worker process was starting: the worker re-runs the top "
+            'level of your script; call run_bench under `if __name__ == "__main__":`'
+        )
+
+
 def run_bench(
     pipelines: Sequence[str | Path | Pipeline],
     *,
@@ -372,6 +388,7 @@ def run_bench(
     :class:`posekit.datasets.bop.BopDataset`)."""
     from posekit.datasets.bop import BopDataset
 
+    _refuse_in_a_starting_child()
     registry = registry or get_registry()
     memory_bytes = parse_memory(worker_memory)
     if recycle_every is not None and (isinstance(recycle_every, bool) or recycle_every < 1):

@@ -127,3 +127,20 @@ def test_bench_cli_takes_the_worker_options(tmp_path) -> None:
     cmd = [sys.executable, "-m", "posekit.cli", "bench", "x.yaml", "--dataset", str(tmp_path), "--out", str(tmp_path)]
     res = subprocess.run([*cmd, "--worker-memory", "lots"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "--worker-memory" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_a_script_without_a_main_guard_fails_at_once_with_a_reason(tmp_path) -> None:
+    """The spawned worker re-runs the script's top level; the worker says why, the parent does not hang."""
+    from posekit.datasets.synth import generate
+
+    root = generate("retail-fallen", tmp_path / "set", scenes=1, frames=1, seed=0)
+    pipeline = os.path.join(os.path.dirname(__file__), "..", "..", "pipelines", "paper000_single_icp_gt.yaml")
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "from posekit.harness.bench import run_bench\n"
+        f"run_bench([{pipeline!r}], dataset_root={str(root)!r}, out_dir={str(tmp_path / 'out')!r}, workers=1)\n"
+    )
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=100)
+    assert res.returncode != 0
+    assert 'call run_bench under `if __name__ == "__main__":`' in res.stderr
+    assert "worker for pipeline 'paper000_single_icp_gt' did not start: worker process died" in res.stderr
