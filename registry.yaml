@@ -84,14 +84,14 @@ methods:
     entry: posekit.plugins.detectors.depth_segments:DepthSegmentDetector
     paper: "003"
     requires: [depth]
-    summary: Class-agnostic, training-free masks - RANSAC support planes removed, regions cut at depth jumps and concave creases.
+    summary: Class-agnostic, training-free masks - RANSAC support planes removed, regions cut at depth jumps and concave creases; holes without depth on a support proposed too.
 
   - name: estimators.grid_transformer
     stage: estimator
     entry: posekit.plugins.estimators.grid_transformer:GridTransformerEstimator
     paper: "003"
     requires: [depth, mask]
-    summary: Model-free pose - a depth-normal grid and rim points from the mask, a transformer regressing rotation, translation, size and category (ONNX Runtime).
+    summary: Model-free pose - a depth-normal grid and rim points from the mask, a transformer regressing rotation, translation, size and category (ONNX Runtime); a mask without depth is posed upright from its silhouette on the support.
 
   - name: detectors.sam_onnx
     stage: detector
