@@ -35,13 +35,14 @@ CHILD = textwrap.dedent(
 
     def remember(self, *args, **kwargs):
         original(self, *args, **kwargs)
-        clusters.append(self.cluster)
+        clusters.append((self.cluster, self.setup_s))
 
     executors.RayExecutor.__init__ = remember
     t0 = time.perf_counter()
     run_bench([pipeline], dataset_root=root, out_dir=out, workers=2, executor=kind,
               ray_address=address or None, evaluate=False, reports=False)
-    print(json.dumps({"wall_s": time.perf_counter() - t0, "cluster": clusters[0] if clusters else ""}))
+    cluster, setup = clusters[0] if clusters else ("", None)
+    print(json.dumps({"wall_s": time.perf_counter() - t0, "cluster": cluster, "setup_s": setup}))
     """
 )
 
@@ -50,13 +51,6 @@ WAYS = {
     "ray, own local cluster": ("ray", ""),
     "ray, --ray-address auto": ("ray", "auto"),
 }
-
-
-def _setup_seconds(message: str) -> float | None:
-    """The seconds in the executor's "(x.y s)" message, or None."""
-    if "(" not in message or " s)" not in message:
-        return None
-    return float(message.split("(")[1].split(" s)")[0])
 
 
 def spread(values: list[float]) -> str:
@@ -90,9 +84,8 @@ def main() -> None:
                 out = tmp / f"{rep}-{kind}-{address or 'own'}"
                 res = run_child(CHILD, [str(root), str(pipeline), str(out), kind, address], env, way)
                 walls[way].append(res["wall_s"])
-                seconds = _setup_seconds(res["cluster"])
-                if seconds is not None:
-                    setup[way].append(seconds)
+                if res["setup_s"] is not None:
+                    setup[way].append(res["setup_s"])
                 shown[way] = res["cluster"]
     finally:
         subprocess.run([ray_cli, "stop"], check=False, capture_output=True)

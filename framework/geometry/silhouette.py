@@ -3,7 +3,8 @@
 For an object the depth sensor does not see (black ware under a LiDAR), the mask and the support
 plane around it still fix an upright cup or bowl:
 
-1. :func:`ring_plane`: the support plane from the valid depth in a ring round the mask;
+1. the support plane, from the depth round the object (for example
+   :func:`posekit.registration.support_around_box`);
 2. the mask's outline, cast onto the plane, begins at the base's front arc (the base touches the
    table; every other outline ray passes over the object and meets the table behind it), so a
    circle fitted to the near edge of that footprint is the base (:func:`base_circle`);
@@ -19,13 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from posekit.geometry.camera import pixel_rays, project
-from posekit.geometry.planes import fit_planes_ransac
 from posekit.lazy import lazy_module
 from posekit.types import CameraIntrinsics
 
 cv2 = lazy_module("cv2")
 
-__all__ = ["UprightSolid", "base_circle", "ring_plane", "upright_from_silhouette"]
+__all__ = ["UprightSolid", "base_circle", "upright_from_silhouette"]
 
 
 @dataclass(frozen=True)
@@ -49,29 +49,6 @@ class UprightSolid:
     height_m: float
     iou: float
     handle: bool
-
-
-def _dilate(mask: np.ndarray, px: int) -> np.ndarray:
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1, 2 * px + 1))
-    return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
-
-
-def ring_plane(
-    depth_m: np.ndarray, mask: np.ndarray, intrinsics: CameraIntrinsics, *, ring_px: int = 20, gap_px: int = 3,
-    distance_m: float = 0.004, seed: int = 0,
-) -> np.ndarray | None:  # fmt: skip
-    """The plane (4,) ``n · x + d = 0`` (camera on its positive side) through the depth round ``mask``, or None.
-
-    The ring runs from ``gap_px`` to ``ring_px`` outside the mask (H, W); the plane is the dominant one
-    of its valid depth (RANSAC), and None when fewer than 50 pixels or 30 % of the ring fit one.
-    """
-    ring = _dilate(mask, ring_px) & ~_dilate(mask, gap_px) & (depth_m > 0) & np.isfinite(depth_m)
-    if ring.sum() < 50:
-        return None
-    points = pixel_rays(intrinsics)[ring] * depth_m[ring][:, None]
-    planes = fit_planes_ransac(points, np.random.default_rng(seed), max_planes=1, distance_m=distance_m,
-                               min_fraction=0.3, iterations=200)  # fmt: skip
-    return planes[0] if planes else None
 
 
 def _outline(mask: np.ndarray) -> np.ndarray:

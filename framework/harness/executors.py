@@ -161,6 +161,8 @@ class RayExecutor:
         self.ray = ray
         #: How this process got its Ray cluster, for the progress output.
         self.cluster = "reusing this process's Ray connection"
+        #: Seconds ``ray.init`` took here (0 when this process was already connected).
+        self.setup_s = 0.0
         if not ray.is_initialized():
             started = time.monotonic()
             address = address or os.environ.get("RAY_ADDRESS") or None
@@ -169,7 +171,7 @@ class RayExecutor:
                 {"address": address} if address else {"address": "local", "num_cpus": max(1, int(workers))}
             )
             ray.init(ignore_reinit_error=True, include_dashboard=False, log_to_driver=False, **kwargs)
-            took = time.monotonic() - started
+            took = self.setup_s = time.monotonic() - started
             self.cluster = (
                 f"connected to the running Ray cluster at {address} ({took:.1f} s)"
                 if address

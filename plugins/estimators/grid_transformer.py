@@ -25,9 +25,10 @@ from pydantic import Field
 
 from posekit.errors import ConfigError, InputError
 from posekit.features.grid import grid_features
-from posekit.geometry.silhouette import ring_plane, upright_from_silhouette
+from posekit.geometry.silhouette import upright_from_silhouette
 from posekit.learn.grid_runtime import GridSession
 from posekit.learn.runtime import ModelInfo
+from posekit.registration import support_around_box
 from posekit.stages import Estimator, Models, StageParams
 from posekit.testing.toy_models import LazyParams
 from posekit.types import Detection, Frame, PoseDiagnostics, PoseHypothesis
@@ -161,8 +162,8 @@ def silhouette_pose(frame: Frame, det: Detection, info: ModelInfo, p: Any, *, in
     (a cup's handle), half that excess towards the handle.
     """
     assert det.mask is not None and frame.depth is not None
-    why = "no support plane round the mask"
-    plane = ring_plane(frame.depth, det.mask, frame.intrinsics)
+    why = "no support plane round the box"
+    plane = support_around_box(frame, det.bbox_xyxy, np.random.default_rng(index))
     solid = None if plane is None else upright_from_silhouette(det.mask, plane, frame.intrinsics)
     if plane is not None:
         why = "no base circle on the outline" if solid is None else f"silhouette IoU {solid.iou:.2f}"

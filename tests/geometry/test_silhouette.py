@@ -11,7 +11,8 @@ import pytest
 from posekit.datasets.objects.library import get_object
 from posekit.geometry.render import render_scene
 from posekit.geometry.se3 import axis_angle_to_matrix, look_at, make_transform, rotation_angle_deg
-from posekit.geometry.silhouette import base_circle, ring_plane, upright_from_silhouette
+from posekit.geometry.silhouette import base_circle, upright_from_silhouette
+from posekit.registration import support_around_box
 from posekit.types import CameraIntrinsics, Detection, Frame, FrameId
 
 INTR = CameraIntrinsics(fx=600.0, fy=600.0, cx=319.5, cy=239.5, width=640, height=480)
@@ -35,10 +36,15 @@ def _cup_scene(name: str, yaw_deg: float, eye=(0.0, -0.45, 0.45)) -> tuple[Frame
     return frame, mask, cam_from_obj, model
 
 
+def _box(mask: np.ndarray) -> np.ndarray:
+    ys, xs = np.nonzero(mask)
+    return np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], dtype=float)
+
+
 @pytest.mark.parametrize(("yaw", "seen"), [(0.0, True), (90.0, False)])
 def test_an_upright_cup_is_found_from_its_silhouette_on_the_table(yaw: float, seen: bool) -> None:
     frame, mask, cam_from_obj, model = _cup_scene("cup_espresso", yaw)
-    plane = ring_plane(frame.depth, mask, INTR)
+    plane = support_around_box(frame, _box(mask), np.random.default_rng(0))
     assert plane is not None
     solid = upright_from_silhouette(mask, plane, INTR)
     assert solid is not None and solid.iou > 0.9
@@ -58,9 +64,7 @@ def test_an_upright_cup_is_found_from_its_silhouette_on_the_table(yaw: float, se
         assert abs(solid.away @ cam_from_obj[:3, 0]) > 0.9  # on the handle's axis (front or back)
 
 
-def test_no_plane_or_no_circle_gives_none() -> None:
-    frame, mask, *_ = _cup_scene("cup_yunomi", 0.0)
-    assert ring_plane(np.zeros_like(frame.depth), mask, INTR) is None  # no depth round it either
+def test_no_circle_gives_none() -> None:
     rng = np.random.default_rng(0)
     assert base_circle(rng.uniform(size=(5, 2)), tolerance_m=1e-3, rng=rng) is None  # too few points
     line = np.column_stack([np.zeros(40), np.linspace(-0.05, 0.05, 40)])  # collinear: no circle behind
@@ -78,7 +82,7 @@ def test_the_estimator_poses_a_depthless_cup_and_says_why_when_it_cannot(tmp_pat
     doc["classes"][0]["bbox_size"], doc["classes"][1]["bbox_size"] = [0.16, 0.16, 0.016], espresso
     (folder / "model.json").write_text(json.dumps(doc))
     frame, mask, cam_from_obj, _ = _cup_scene("cup_espresso", 0.0)
-    det = Detection(obj_id=None, label="object", score=0.9, bbox_xyxy=np.array([0, 0, 10, 10.0]), mask=mask)
+    det = Detection(obj_id=None, label="object", score=0.9, bbox_xyxy=_box(mask), mask=mask)
     (hyp,) = GridTransformerEstimator({"model_path": str(folder)}).estimate(frame=frame, detections=[det], models={})
     assert hyp.obj_id == 9 and hyp.diagnostics.extra["source"] == "silhouette"
     assert np.linalg.norm(hyp.cam_from_obj[:3, 3] - cam_from_obj[:3, 3]) < 0.01  # the box centre, handle offset in
@@ -88,5 +92,13 @@ def test_the_estimator_poses_a_depthless_cup_and_says_why_when_it_cannot(tmp_pat
         assert paper.estimate(frame=frame, detections=[det], models={}) == []
         strict = GridTransformerEstimator({"model_path": str(folder), "max_size_error": 0.01})
         assert strict.estimate(frame=frame, detections=[det], models={}) == []
+        corner = np.zeros_like(frame.depth)
+        corner[:10, :10] = frame.depth[:10, :10]  # depth only far from the cup: no support round its box
+        blind = Frame(rgb=frame.rgb, depth=corner, intrinsics=INTR, frame_id=frame.frame_id)
+        assert (
+            GridTransformerEstimator({"model_path": str(folder)}).estimate(frame=blind, detections=[det], models={})
+            == []
+        )
     assert "mask pixels with depth < min_pixels" in caplog.text
     assert "silhouette fits no class's box" in caplog.text
+    assert "no depth and no silhouette pose: no support plane round the box" in caplog.text

@@ -39,6 +39,7 @@ def test_without_an_address_a_new_local_ray_starts_even_beside_a_running_one(fak
     ex = _executor()
     assert fake_ray[0]["address"] == "local" and fake_ray[0]["num_cpus"] == 2
     assert ex.cluster.startswith("started a local Ray cluster") and "--ray-address auto" in ex.cluster
+    assert ex.setup_s >= 0.0 and f"({ex.setup_s:.1f} s)" in ex.cluster
 
 
 def test_an_address_or_ray_address_connects_and_the_progress_line_says_so(fake_ray, monkeypatch) -> None:
